@@ -24,7 +24,7 @@ from mcap.exceptions import McapError
 from mcap.reader import NonSeekingReader, make_reader
 from scipy.spatial.transform import Rotation
 
-from titan_daemon import logtools, recorder
+from titan_daemon import logtools, recorder, streams
 from titan_daemon.cli import main
 from titan_daemon.config import LEGS, Config, to_dict
 from titan_daemon.recorder import (
@@ -293,7 +293,7 @@ def test_raw_can_frames(tmp_path):
 @pytest.mark.parametrize("encoder", ["stdlib", "default"])
 def test_nan_numpy_and_unknown_streams(tmp_path, monkeypatch, encoder):
     if encoder == "stdlib":
-        monkeypatch.setattr(recorder, "encode_json", recorder._encode_stdlib)
+        monkeypatch.setattr(recorder, "encode_json", streams._encode_stdlib)
     rec = Recorder(make_config(tmp_path)).start()
     p = tick(1)
     p["attitude"]["phi1_rad"] = float("nan")

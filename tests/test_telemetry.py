@@ -19,13 +19,12 @@ import pytest
 import zenoh
 
 from titan_daemon.config import Config, ConfigError, ZenohConfig, load_config
-from titan_daemon.streams import SCHEMA_VERSION, STREAMS, example_payload
+from titan_daemon.streams import SCHEMA_VERSION, STREAMS, encode_json, example_payload
 from titan_daemon.telemetry import (
     STATUS_SCHEMA,
     KeySpace,
     TelemetryServer,
     client_config,
-    dumps,
     is_loopback_endpoint,
     session_config,
 )
@@ -218,11 +217,11 @@ def test_robot_id_must_be_one_key_chunk(bad):
         KeySpace(bad)
 
 
-def test_dumps_is_strict_json():
-    text = dumps({"a": float("nan"), "b": [1.0, float("inf")], "c": (1, 2)})
+def test_encode_json_is_strict_json():
+    text = encode_json({"a": float("nan"), "b": [1.0, float("inf")], "c": (1, 2)})
     assert json.loads(text) == {"a": None, "b": [1.0, None], "c": [1, 2]}
     np = pytest.importorskip("numpy")
-    assert json.loads(dumps({"q": np.arange(3.0), "s": np.float32(0.5)})) == {
+    assert json.loads(encode_json({"q": np.arange(3.0), "s": np.float32(0.5)})) == {
         "q": [0.0, 1.0, 2.0],
         "s": 0.5,
     }

@@ -79,12 +79,7 @@ from mcap.writer import CompressionType, Writer
 
 from titan_daemon import __version__
 from titan_daemon.config import LEGS, Config, to_dict, to_toml
-from titan_daemon.streams import SCHEMA_VERSION, STREAMS, schema_of
-
-try:  # optional: ~15x faster serialisation than the standard library (NaN -> null)
-    import orjson
-except ImportError:  # pragma: no cover - depends on the environment
-    orjson = None
+from titan_daemon.streams import JSON_ENCODER, SCHEMA_VERSION, STREAMS, encode_json, schema_of
 
 __all__ = [
     "CAN_FRAME_SCHEMA",
@@ -219,50 +214,6 @@ CAN_FRAME_SCHEMA: dict[str, Any] = {
     },
     "required": ["timestamp", "channel", "id", "extended", "is_rx", "dlc", "data"],
 }
-
-# --------------------------------------------------------------------------- encoding
-
-
-def _finite(obj: Any) -> Any:
-    """A copy of obj with NaN/inf floats as None (JSON has no NaN), numpy as Python."""
-    if isinstance(obj, float):
-        return obj if math.isfinite(obj) else None
-    if isinstance(obj, Mapping):
-        return {str(k): _finite(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_finite(v) for v in obj]
-    if hasattr(obj, "tolist"):  # numpy scalars and arrays
-        return _finite(obj.tolist())
-    return obj
-
-
-def _numpy_default(obj: Any) -> Any:
-    if hasattr(obj, "tolist"):
-        return obj.tolist()
-    raise TypeError(f"{type(obj).__name__} is not JSON serializable")
-
-
-_stdlib_encoder = json.JSONEncoder(
-    separators=(",", ":"), allow_nan=False, check_circular=False, default=_numpy_default
-)
-
-
-def _encode_stdlib(obj: Any) -> bytes:
-    try:
-        return _stdlib_encoder.encode(obj).encode()
-    except ValueError:  # NaN or inf somewhere: rare, so the fast path stays fast
-        return _stdlib_encoder.encode(_finite(obj)).encode()
-
-
-def _encode_orjson(obj: Any) -> bytes:
-    # orjson writes NaN/inf as null and numpy natively; non-str keys need the option.
-    return orjson.dumps(obj, option=orjson.OPT_SERIALIZE_NUMPY | orjson.OPT_NON_STR_KEYS)
-
-
-encode_json: Callable[[Any], bytes] = _encode_orjson if orjson is not None else _encode_stdlib
-"""Compact JSON of a payload as UTF-8 bytes; NaN and inf become null, numpy is accepted.
-Uses orjson when installed, the standard library otherwise (same parsed result)."""
-
 
 # --------------------------------------------------------------------------- messages
 
@@ -783,7 +734,7 @@ class Recorder:
             feet_frame=self._feet_frame,
             frames="world->body (estimated, attitude), world->body_planned, world->zmp, "
             f"{self._feet_frame}->foot_<leg>",
-            json_encoder="orjson" if self._encode is _encode_orjson else "json",
+            json_encoder=JSON_ENCODER,
         )
         return meta
 

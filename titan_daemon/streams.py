@@ -8,11 +8,22 @@ in lockstep, monotonic time since start in service mode), ``seq`` (per-stream
 counter) and ``schema`` (:data:`SCHEMA_VERSION`).
 
 Angles are radians, lengths metres, torques N m; the unit is in the field name.
+
+:func:`encode_json` is the one JSON encoding of payloads for both (strict JSON: NaN and
+infinities become null).
 """
 
 from __future__ import annotations
 
+import json
+import math
+from collections.abc import Callable, Mapping
 from typing import Any
+
+try:  # optional: ~15x faster serialisation than the standard library (NaN -> null)
+    import orjson
+except ImportError:  # pragma: no cover - depends on the environment
+    orjson = None
 
 SCHEMA_VERSION = "titan.telemetry/1"
 
@@ -158,3 +169,54 @@ def example_payload(stream: str, t: float = 0.0, seq: int = 0) -> dict[str, Any]
     out = _example(SCHEMAS[stream])
     out.update(t=t, seq=seq, schema=SCHEMA_VERSION)
     return out
+
+
+# --------------------------------------------------------------------------- encoding
+
+
+def _finite(obj: Any) -> Any:
+    """A copy of obj with NaN/inf floats as None (JSON has no NaN), numpy as Python."""
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if isinstance(obj, Mapping):
+        return {str(k): _finite(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_finite(v) for v in obj]
+    if hasattr(obj, "tolist"):  # numpy scalars and arrays
+        return _finite(obj.tolist())
+    return obj
+
+
+def _default(obj: Any) -> Any:
+    if hasattr(obj, "tolist"):  # numpy
+        return obj.tolist()
+    if isinstance(obj, (set, frozenset)):
+        return sorted(obj)
+    raise TypeError(f"{type(obj).__name__} is not JSON serializable")
+
+
+_stdlib_encoder = json.JSONEncoder(
+    separators=(",", ":"), allow_nan=False, check_circular=False, default=_default
+)
+
+
+def _encode_stdlib(obj: Any) -> bytes:
+    try:
+        return _stdlib_encoder.encode(obj).encode()
+    except ValueError:  # NaN or inf somewhere: rare, so the fast path stays fast
+        return _stdlib_encoder.encode(_finite(obj)).encode()
+
+
+def _encode_orjson(obj: Any) -> bytes:
+    # orjson writes NaN/inf as null and numpy natively (C-contiguous arrays; others and
+    # sets through the default); non-str keys need the option.
+    return orjson.dumps(
+        obj, default=_default, option=orjson.OPT_SERIALIZE_NUMPY | orjson.OPT_NON_STR_KEYS
+    )
+
+
+encode_json: Callable[[Any], bytes] = _encode_orjson if orjson is not None else _encode_stdlib
+"""Compact JSON of a payload as UTF-8 bytes; NaN and inf become null, numpy is accepted.
+Uses orjson when installed, the standard library otherwise (same parsed result)."""
+JSON_ENCODER = "orjson" if orjson is not None else "json"
+"""Which encoder :func:`encode_json` uses (recorded in the MCAP metadata)."""

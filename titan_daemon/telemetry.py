@@ -59,7 +59,7 @@ from typing import Any, Protocol
 import zenoh
 
 from titan_daemon.config import Config, ConfigError, GaitConfig, ZenohConfig
-from titan_daemon.streams import SCHEMA_VERSION, STREAMS
+from titan_daemon.streams import SCHEMA_VERSION, STREAMS, encode_json
 
 __all__ = [
     "COMMAND_VERBS",
@@ -76,7 +76,6 @@ __all__ = [
     "RateLimiter",
     "TelemetryServer",
     "client_config",
-    "dumps",
     "is_loopback_endpoint",
     "parse_command",
     "session_config",
@@ -514,35 +513,6 @@ class CommandHandler(Protocol):
 # --------------------------------------------------------------------------- server
 
 
-def _json_default(o: Any) -> Any:
-    tolist = getattr(o, "tolist", None)  # numpy arrays and scalars
-    if tolist is not None:
-        return tolist()
-    if isinstance(o, (set, frozenset, tuple)):
-        return list(o)
-    raise TypeError(f"{type(o).__name__} is not JSON serialisable")
-
-
-def _finite(o: Any) -> Any:
-    if isinstance(o, float):
-        return o if math.isfinite(o) else None
-    if isinstance(o, dict):
-        return {k: _finite(v) for k, v in o.items()}
-    if isinstance(o, (list, tuple)):
-        return [_finite(v) for v in o]
-    return o
-
-
-def dumps(obj: Any) -> str:
-    """Compact, strict JSON: NaN and infinities become null (JSON has no spelling for
-    them), numpy values become numbers and lists."""
-    try:
-        return json.dumps(obj, separators=(",", ":"), allow_nan=False, default=_json_default)
-    except ValueError:
-        o = json.loads(json.dumps(obj, default=_json_default))  # NaN round-trips in Python
-        return json.dumps(_finite(o), separators=(",", ":"), allow_nan=False)
-
-
 _STOP = object()
 _STREAM_SET = frozenset(STREAMS)
 
@@ -721,7 +691,7 @@ class TelemetryServer:
                 break
             for stream, payload in item.items():
                 try:
-                    self._publishers[stream].put(dumps(payload))
+                    self._publishers[stream].put(encode_json(payload))
                     self._counts["published"] += 1
                 except Exception as e:  # one bad payload must not stop telemetry
                     self._counts["publish_errors"] += 1
@@ -758,10 +728,12 @@ class TelemetryServer:
 
     def _on_status(self, query: zenoh.Query) -> None:  # zenoh thread
         try:
-            query.reply(self.keys.status, dumps(self.status_payload()), encoding=_STATUS_ENCODING)
+            query.reply(
+                self.keys.status, encode_json(self.status_payload()), encoding=_STATUS_ENCODING
+            )
         except Exception as e:
             log.error("zenoh: status reply failed: %s", e)
-            query.reply_err(dumps({"ok": False, "error": f"status unavailable: {e}"}))
+            query.reply_err(encode_json({"ok": False, "error": f"status unavailable: {e}"}))
 
     # ------------------------------------------------------------------ commands
 
@@ -773,9 +745,9 @@ class TelemetryServer:
         reply = self.handle_query(verb, payload)
         try:
             if reply.get("ok") is True:
-                query.reply(key, dumps(reply), encoding=_JSON)
+                query.reply(key, encode_json(reply), encoding=_JSON)
             else:
-                query.reply_err(dumps(reply), encoding=_JSON)
+                query.reply_err(encode_json(reply), encoding=_JSON)
         except Exception as e:  # pragma: no cover - the querier went away
             log.warning("zenoh: command reply failed: %s", e)
 

@@ -32,6 +32,7 @@ from pathlib import Path
 from mcap.writer import CompressionType, Writer
 
 from titan_daemon import recorder as rec_mod
+from titan_daemon import streams as streams_mod
 from titan_daemon.config import Config
 from titan_daemon.recorder import Recorder, frame_transforms
 from titan_daemon.streams import STREAMS, example_payload, schema_of
@@ -206,9 +207,9 @@ def can_throughput(directory: str, frames: int) -> dict[str, float]:
 
 def encoders(ticks: list[dict]) -> dict[str, float]:
     out = {}
-    candidates = {"stdlib": rec_mod._encode_stdlib}
-    if rec_mod.orjson is not None:
-        candidates["orjson"] = rec_mod._encode_orjson
+    candidates = {"stdlib": streams_mod._encode_stdlib}
+    if streams_mod.orjson is not None:
+        candidates["orjson"] = streams_mod._encode_orjson
     for name, enc in candidates.items():
         start = time.perf_counter()
         for tick in ticks:
@@ -241,7 +242,7 @@ def main() -> int:
     res["encode"] = encoders(ticks[:2000])
     res["env"] = {
         "python": sys.version.split()[0],
-        "json": "orjson" if rec_mod.orjson is not None else "stdlib",
+        "json": "orjson" if streams_mod.orjson is not None else "stdlib",
         "cpus": os.cpu_count(),
         "switch_interval_s": sys.getswitchinterval(),
     }
