@@ -561,6 +561,22 @@ class CanChannel:
                 return
             on_rx(msg)
 
+    def poll(self) -> int:
+        """Handle every frame waiting now, on the calling (loop) thread, as the reader
+        does; returns how many. For a driver that knows when frames are in (the lockstep
+        simulator): no wake-up of the loop per frame batch."""
+        guard = self._guard
+        if guard is None:
+            return 0
+        on_rx, n = self._on_rx, 0
+        while guard is self._guard:  # a fault while handling a frame closes the bus
+            msg = guard.recv(0.0)
+            if msg is None:
+                break
+            on_rx(msg)
+            n += 1
+        return n
+
     def send(self, msg: can.Message) -> bool:
         """Send one frame; True if the interface accepted it. Never raises."""
         bus = self._bus

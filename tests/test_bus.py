@@ -419,6 +419,36 @@ class _PipeBus(can.BusABC):
 
 @pytest.mark.asyncio
 @pytest.mark.timeout(20)
+async def test_poll_handles_every_waiting_frame_at_once_and_nothing_when_down():
+    buses: dict[str, _PipeBus] = {}
+
+    def factory(_interface, channel, _filters):
+        buses[channel] = _PipeBus(channel)
+        return buses[channel]
+
+    cfg = make_config()
+    bm = BusManager(cfg.can, bus_factory=factory)
+    ch = cfg.can.channels[0]
+    got = []
+    bm.register(ch, 0x000, 6, lambda m, t: got.append(m.data[0]))
+    n = 3 * 64 + 5  # more than one reader batch: poll is not bounded by RX_BATCH
+    async with bm:
+        frames = [
+            can.Message(arbitration_id=0x000, data=bytes([i % 256] * 6), is_extended_id=False)
+            for i in range(n)
+        ]
+        buses[ch].put(frames)
+        assert bm.channel(ch).poll() == n  # synchronously, before the loop ran a reader
+        assert got == [i % 256 for i in range(n)]
+        assert bm.channel(ch).poll() == 0
+        assert bm.channel(ch).c.rx_frames == n
+        bm.channel(ch).close()
+        assert bm.channel(ch).poll() == 0  # a closed channel reads nothing
+    assert len(got) == n
+
+
+@pytest.mark.asyncio
+@pytest.mark.timeout(20)
 async def test_fd_bus_is_drained_in_batches_on_the_loop():
     from drivers.bus import RX_BATCH
 

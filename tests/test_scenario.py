@@ -138,6 +138,24 @@ def _fake(t, com, quat=(1.0, 0.0, 0.0, 0.0), contact=(True,) * 4, swing_height=0
     return truth, plan
 
 
+@pytest.mark.timeout(30)
+@pytest.mark.parametrize(("n", "window"), [(5, 5), (26, 25), (40, 25), (300, 51)])
+def test_savgol_second_derivative_matches_scipy_and_is_exact_on_cubics(n, window):
+    import numpy as np
+    from scipy.signal import savgol_filter
+
+    rng = np.random.default_rng(n)
+    x = rng.normal(size=(n, 3)).cumsum(axis=0)
+    got = scenario.savgol_second_derivative(x, window, 0.002)
+    want = savgol_filter(x, window, 3, deriv=2, delta=0.002, axis=0, mode="interp")
+    np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-9 * np.abs(want).max())
+    t = 0.002 * np.arange(n)
+    cubic = 3.0 - t + 2.0 * t**2 - 5.0 * t**3  # a cubic fit is the cubic: d2 = 4 - 30 t
+    np.testing.assert_allclose(scenario.savgol_second_derivative(cubic, window, 0.002), 4 - 30 * t)
+    with pytest.raises(ValueError, match="window"):
+        scenario.savgol_second_derivative(x, 4, 0.002)
+
+
 def test_metrics_zmp_is_smoothed_and_phi1_is_the_tilt_about_the_true_diagonal():
     import math
 

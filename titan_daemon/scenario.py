@@ -63,7 +63,6 @@ ENERGY_SWAYS = ("lateral", "lateral_longitudinal", "3d", "none")
 # In lockstep the wait for replies is bounded by wall time only to survive a broken
 # simulator: the simulator answers every command before the cycle awaits.
 LOCKSTEP_REPLY_TIMEOUT_S = 0.5
-FRAME_BARRIER_TIMEOUT_S = 2.0
 # Metrics: a swinging sole planned this high must not touch the ground; the CoM's
 # acceleration for the ZMP is smoothed over this window.
 SWING_CLEARANCE_M = 0.01
@@ -82,6 +81,35 @@ def phi1_of_truth(truth: Any, support: Any) -> tuple[float, float, float]:
     bx, by = 2.0 * (qx * qz + w * qy), 2.0 * (qy * qz - w * qx)
     tilt = bx * math.cos(theta) + by * math.sin(theta)
     return math.asin(max(-1.0, min(1.0, tilt))), theta, d
+
+
+def savgol_second_derivative(x: np.ndarray, window: int, delta_s: float) -> np.ndarray:
+    """d2x/dt2 of samples ``x`` (n, ...) spaced ``delta_s`` apart, by a Savitzky-Golay fit:
+    a cubic least-squares fit over each centred window of ``window`` (odd) samples; the
+    first and last window//2 samples take the derivative of the fit to the first and last
+    window (scipy.signal.savgol_filter(x, window, 3, deriv=2, mode="interp"); scipy.signal
+    takes 0.6 s to import, a tenth of a short scenario)."""
+    n, half = len(x), window // 2
+    if window % 2 == 0 or window < 5 or n < window:
+        raise ValueError(f"window {window} must be odd, >= 5 and <= the {n} samples")
+    s = np.arange(-half, half + 1, dtype=float)
+    vander = np.vander(s, 4, increasing=True)  # columns 1, s, s^2, s^3
+    pinv = np.linalg.pinv(vander)  # rows: the fit's coefficients from the window's samples
+    x = np.asarray(x, dtype=float)
+    flat = x.reshape(n, -1)
+    out = np.empty_like(flat)
+    # interior: the second derivative at the centre is 2 * c2 of the centred fit
+    windows = np.lib.stride_tricks.sliding_window_view(flat, window, axis=0)  # (n-w+1, k, w)
+    out[half : n - half] = 2.0 * windows @ pinv[2]
+    # edges: the fit to the first / last window, its second derivative 2 c2 + 6 c3 s
+    for rows, sel in (
+        (slice(0, window), slice(0, half)),
+        (slice(n - window, n), slice(n - half, n)),
+    ):
+        c = pinv @ flat[rows]  # (4, k)
+        pos = s[:half] if sel.start == 0 else s[half + 1 :]
+        out[sel] = 2.0 * c[2] + 6.0 * c[3] * pos[:, None]
+    return (out / delta_s**2).reshape(x.shape)
 
 
 @dataclass
@@ -146,8 +174,6 @@ class Metrics:
         each two-leg sample (module doc). The fit runs over each two-leg phase on its own:
         at a support switch the ZMP jumps to the other diagonal and the CoM acceleration
         jumps with it, which a window across the switch would smear."""
-        from scipy.signal import savgol_filter
-
         com = np.asarray(self.com)
         window = max(5, 2 * round(ZMP_SMOOTH_S / self.dt_s / 2) + 1) if self.dt_s else 0
         out = []
@@ -165,7 +191,7 @@ class Metrics:
             if window == 0 or len(run) < window:
                 continue
             c = com[run[0][0] : run[-1][0] + 1]
-            a = savgol_filter(c, window, 3, deriv=2, delta=self.dt_s, axis=0, mode="interp")
+            a = savgol_second_derivative(c, window, self.dt_s)
             lever = c[:, 2] / (G + a[:, 2])
             zmp = c[:, :2] - lever[:, None] * a[:, :2]
             for z, (_, _, theta, d) in zip(zmp.tolist(), run, strict=True):
@@ -202,13 +228,13 @@ class Metrics:
 
 
 class LockstepBus:
-    """The controller's end of a virtual channel, readable from the asyncio loop.
+    """The controller's end of a virtual channel in lockstep.
 
-    python-can's Notifier serves a bus without a file descriptor from a thread, one
-    thread hand-over per frame; in lockstep every frame the simulator sends is known
-    (it sends only inside ``respond``/``advance``), so this bus exposes a pipe that the
-    rig marks readable after the simulator ran, and the Notifier reads the frames on the
-    loop thread. Behaviour at the wire is the virtual bus's.
+    Every frame the simulator sends is known to be in once ``respond``/``advance``
+    returned, so the rig handles them right then with :meth:`CanChannel.poll` on the
+    loop thread: no reader wakes up. The file descriptor is a pipe nobody writes: it
+    puts the bus on the drivers' reader path (whose reader then never fires) instead of
+    python-can's Notifier thread. Behaviour at the wire is the virtual bus's.
     """
 
     def __init__(self, inner: Any) -> None:
@@ -218,16 +244,9 @@ class LockstepBus:
         self.inner = inner
         self.channel_info = f"lockstep {inner.channel_info}"
         self._r, self._w = os.pipe()
-        os.set_blocking(self._r, False)
-        self._signalled = False
 
     def fileno(self) -> int:
         return self._r
-
-    def kick(self) -> None:
-        if not self._signalled and self.inner.queue.queue:
-            os.write(self._w, b"x")
-            self._signalled = True
 
     def recv(self, timeout: float | None = None) -> Any:
         # Lockstep is single-threaded and nobody blocks on these queues: pop the virtual
@@ -235,15 +254,9 @@ class LockstepBus:
         # per frame); with filters set, python-can's own recv applies them.
         inner = self.inner
         if inner.filters:
-            msg = inner.recv(0)
-        else:
-            dq = inner.queue.queue
-            msg = dq.popleft() if dq else None
-        if self._signalled and not inner.queue.queue:
-            with contextlib.suppress(BlockingIOError):
-                os.read(self._r, 64)
-            self._signalled = False
-        return msg
+            return inner.recv(0)
+        dq = inner.queue.queue
+        return dq.popleft() if dq else None
 
     def send(self, msg: Any, timeout: float | None = None) -> None:
         # VirtualBus.send deep-copies the frame for every receiver; the drivers build a
@@ -293,10 +306,7 @@ class LockstepRig:
             return bus
 
         self.buses = BusManager(cfg.can, bus_factory=factory, clock=clock)
-        self.rx_frames = 0
-        self._expected = 0
-        self._waiter: asyncio.Future[None] | None = None
-        self.buses.add_tap(self._count)
+        self._channels = list(self.buses.channels.values())
         self.joints = JointBus(cfg, self.buses, damping_kd=cfg.control.damping_kd)
         self.reader = SensorReader(cfg.sensors, clock=clock)
         self.reader.attach(self.buses)
@@ -305,12 +315,10 @@ class LockstepRig:
     def now(self) -> float:
         return self._plant.steps * self._dt  # sim.t_s without its property chain: per frame
 
-    def _count(self, _ch: str, _msg: Any, is_tx: bool, _t: float) -> None:
-        if not is_tx:
-            self.rx_frames += 1
-            w = self._waiter
-            if w is not None and self.rx_frames >= self._expected and not w.done():
-                w.set_result(None)
+    @property
+    def rx_frames(self) -> int:
+        """Frames the drivers received (every channel's counter)."""
+        return sum(ch.c.rx_frames for ch in self._channels)
 
     async def __aenter__(self) -> LockstepRig:
         await self.buses.start()
@@ -320,34 +328,38 @@ class LockstepRig:
         await self.buses.stop()
         self.sim.close()
 
-    def _kick(self) -> None:
-        for bus in self._lockstep_buses.values():
-            bus.kick()
-
-    async def _barrier(self) -> None:
-        """Wait (bounded) until every frame the simulator sent has been handled."""
-        self._expected = self.sim.counters["frames_tx"]
-        if self.rx_frames >= self._expected:
-            return
-        self._waiter = asyncio.get_running_loop().create_future()
-        try:
-            await asyncio.wait_for(self._waiter, FRAME_BARRIER_TIMEOUT_S)
-        except TimeoutError:
+    def _pump(self) -> None:
+        """Hand every frame the simulator sent to the drivers, now; they must all arrive
+        (the virtual bus does not lose frames: a shortfall is a broken rig)."""
+        for ch in self._channels:
+            ch.poll()
+        expected, got = self.sim.counters["frames_tx"], self.rx_frames
+        if got < expected:
             raise RuntimeError(
-                f"lockstep: {self._expected - self.rx_frames} frames from the simulator "
-                "never arrived"
-            ) from None
-        finally:
-            self._waiter = None
+                f"lockstep: {expected - got} frames from the simulator never arrived"
+            )
 
     async def _exchange(self, coro: Any) -> Any:
-        task = asyncio.ensure_future(coro)
-        await asyncio.sleep(0)  # the coroutine sends its frames, then awaits replies
-        self.sim.respond()
-        self._kick()
-        result = await task
-        await self._barrier()
-        return result
+        """Run a drivers' exchange (``joints.cycle``/``enable``) with the simulator
+        answering in between. The coroutine is driven here, not as a task: it sends its
+        frames and yields the future of its replies; the simulator responds, the replies
+        are handled (:meth:`_pump`), and the coroutine goes on at once. A future still
+        pending (a joint did not answer) is awaited: its reply deadline resolves it."""
+        fut = None
+        try:
+            while True:
+                fut = coro.send(None)
+                if fut is None:  # a bare yield (asyncio.sleep(0))
+                    continue
+                if not fut.done():
+                    self.sim.respond()
+                    self._pump()
+                if not fut.done():
+                    await asyncio.wait([fut])
+        except StopIteration as stop:
+            return stop.value
+        finally:
+            coro.close()
 
     async def enable(self) -> Any:
         return await self._exchange(self.joints.enable(timeout=LOCKSTEP_REPLY_TIMEOUT_S))
@@ -368,8 +380,7 @@ class LockstepRig:
         """One control period: commands out, replies in, plant advanced, sensors in."""
         result = await self._exchange(self.joints.cycle(targets, timeout=LOCKSTEP_REPLY_TIMEOUT_S))
         self.sim.advance(self.period_s)
-        self._kick()
-        await self._barrier()
+        self._pump()
         return result
 
     def robot_state(self, result: Any) -> RobotState:
