@@ -279,7 +279,10 @@ class JointBus:
     # ------------------------------------------------------------------ cycle
 
     async def cycle(
-        self, targets: Sequence[Sequence[float]], timeout: float | None = None
+        self,
+        targets: Sequence[Sequence[float]],
+        timeout: float | None = None,
+        while_waiting: Callable[[], object] | None = None,
     ) -> CycleResult:
         """Send one command per joint and collect the replies until the deadline.
 
@@ -288,7 +291,10 @@ class JointBus:
         form (encoded as it is, see :class:`~drivers.codec.CommandBatch`).
         ``timeout``: seconds from now (default ``can.reply_timeout_s``); the wait ends
         ``timer_slack_s`` before the deadline at the latest (see the module doc), so a
-        timeout not above the slack only collects replies that are already in. Returns
+        timeout not above the slack only collects replies that are already in.
+        ``while_waiting``: called once after the commands went out, before the wait (work
+        that can use the replies' round trip; the replies are handled after it returns,
+        its exception propagates after the exchange is aborted). Returns
         by the deadline whatever the bus does; never raises for bus trouble (counted).
         Raises ValueError for a wrong number of targets, RuntimeError if another cycle
         is in progress.
@@ -327,6 +333,8 @@ class JointBus:
                 else:
                     self._send_failed[i] += 1
                     failed.append(i)
+            if while_waiting is not None:
+                while_waiting()
             await self._await_replies(loop, outstanding, deadline)
             t_end = loop.time()
             missing = self._finish(states)

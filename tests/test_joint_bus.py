@@ -95,6 +95,31 @@ async def test_full_cycles_map_model_to_motor_and_back():
 
 @pytest.mark.asyncio
 @pytest.mark.timeout(30)
+async def test_while_waiting_runs_once_after_the_commands_before_the_replies():
+    async with Rig() as rig:
+        cfg = rig.config
+        seen = []
+
+        def during():
+            c = rig.joints.counters("rr_knee")
+            seen.append((c["sent"], c["answered"]))
+
+        for k in range(3):
+            r = await rig.joints.cycle(targets(cfg, k), while_waiting=during)
+            assert r.complete
+        assert seen == [(1, 0), (2, 1), (3, 2)]  # sent, and the replies not yet handled
+
+        def broken():
+            raise OSError("writer gone")
+
+        with pytest.raises(OSError, match="writer gone"):
+            await rig.joints.cycle(targets(cfg), while_waiting=broken)
+        r = await rig.joints.cycle(targets(cfg))  # the aborted exchange left nothing busy
+        assert r.complete
+
+
+@pytest.mark.asyncio
+@pytest.mark.timeout(30)
 async def test_missing_replies_are_reported_by_the_deadline():
     async with Rig() as rig:
         cfg = rig.config

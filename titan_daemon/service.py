@@ -43,8 +43,10 @@ robot. Without ``--config`` the built-in sim config :data:`SIM_DEFAULTS` is used
 ``simulator``, fails when the child exits before the daemon stops.
 
 The loop's other threads (Zenoh publisher, MCAP writer) share the GIL: the tick hands them
-its sample last, just before it sleeps, and :func:`gc.freeze` after start-up keeps the
-cyclic GC from stopping every thread for ~16 ms over the start-up objects. While the loop
+its sample last, just before it sleeps (the recorder's encoding of it waits for the next
+tick's reply round trip, which the loop would otherwise spend idle), and
+:func:`gc.freeze` after start-up keeps the cyclic GC from stopping every thread for
+~16 ms over the start-up objects. While the loop
 runs, the GC's full (generation 2) collection is not automatic: after the freeze it would
 come back every ~10 young collections with a cost that grows with what the run keeps
 (the one at start-up took 13-19 ms); it runs while the robot is disabled instead, at
@@ -246,6 +248,7 @@ class Service:
         self._diag_sensors: dict[str, Any] = {}
         self._loop_stats: dict[str, Any] = self.timing.stats()
         self._next_diag_record = 0.0
+        self._unrecorded: tuple[int, dict[str, Any]] | None = None  # (t_ns, payloads)
         self._gc_thresholds = gc.get_threshold()
         self._diag_part = 0
         self._next_diag = 0.0
@@ -540,15 +543,17 @@ class Service:
             else:
                 if targets is None or core.targets_outdated:
                     targets = core.command(t)
-                res = await joints.cycle(targets, timeout=window)
+                res = await joints.cycle(targets, timeout=window, while_waiting=self._record)
                 core.observe(t, joints.last_states, res.missing, reader.snapshot(), self._bus_off())
+            self._record()  # if the tick had no cycle
             targets = None
             payloads = core.payloads(t)  # this tick's (command(next) moves on)
             t_ns = time.time_ns()
             if self._autostart:
                 self._autostart_step(t)
             if self.stop_reason is not None and self._stop_step(t):
-                self._emit(t, payloads, t_ns)
+                self._unrecorded = self._emit(t, payloads, t_ns)
+                self._record()
                 break
             nxt = deadline + period
             now = loop.time()
@@ -560,7 +565,7 @@ class Service:
                 targets = core.command(nxt - t0)
             if core.walk_request is not None and self._walk_task is None:
                 self._walk_task = loop.create_task(self._plan_walk(nxt - t0 + _WALK_LEAD_S))
-            self._emit(t, payloads, t_ns)
+            self._unrecorded = self._emit(t, payloads, t_ns)
             self._diagnostics_step(loop.time(), nxt)
             if t >= self._next_idle_gc and core.state is State.DISABLED:
                 self._next_idle_gc = t + _IDLE_FULL_GC_S
@@ -664,10 +669,11 @@ class Service:
             "faults": list(self.core.sm.faults),
         }
 
-    def _emit(self, t: float, payloads: dict[str, Any], t_ns: int) -> None:
-        """Hand one tick's payloads to Zenoh (decimated) and the recorder (every tick).
-        Called last in the tick, just before the wait: the publisher and writer threads
-        wake when the loop is about to give the GIL up, not in the middle of its work."""
+    def _emit(self, t: float, payloads: dict[str, Any], t_ns: int) -> tuple[int, dict[str, Any]]:
+        """Hand one tick's payloads to Zenoh (decimated); returns what to record (every
+        tick, :meth:`_record`). Called last in the tick, just before the wait: the
+        publisher thread wakes when the loop is about to give the GIL up, not in the
+        middle of its work."""
         tel = self.telemetry
         if tel is not None:
             full = dict(payloads)
@@ -677,7 +683,15 @@ class Service:
         elif t >= self._next_diag_record:
             self._next_diag_record = t + 1.0 / self.cfg.zenoh.telemetry_rate_hz
             payloads["diagnostics"] = self._diagnostics(t)
-        self.recorder.record(t_ns, payloads)
+        return t_ns, payloads
+
+    def _record(self) -> None:
+        """Record the previous tick's sample (its JSON encoding and hand-over to the
+        writer, ~0.1 ms): run while the next tick's replies are on their way, time the
+        loop would otherwise spend waiting."""
+        item, self._unrecorded = self._unrecorded, None
+        if item is not None:
+            self.recorder.record(*item)
 
     def status_snapshot(self) -> dict[str, Any]:
         core = self.core
