@@ -171,6 +171,40 @@ def test_pd_at_the_stance_holds_height_and_attitude_and_the_soles_carry_the_weig
     assert np.abs(t.body_linvel_mps).max() < 1e-3
 
 
+def _sole_forces_by_mj_contact_force(plant: Plant) -> np.ndarray:
+    """The reference: MuJoCo's mj_contactForce per contact, summed per leg (world frame,
+    force of the terrain on the sole)."""
+    m, d = plant.model, plant.data
+    legs = {m.body(f"{leg}_foot").id: i for i, leg in enumerate(LEGS)}
+    terrain = set(np.flatnonzero(m.geom_group == 0).tolist())
+    out = np.zeros((4, 3))
+    for i in range(d.ncon):
+        c = d.contact[i]
+        b1, b2 = m.geom_bodyid[c.geom1], m.geom_bodyid[c.geom2]
+        if b1 in legs and c.geom2 in terrain:
+            leg, sign = legs[b1], -1.0  # the contact force acts on geom2 from geom1
+        elif b2 in legs and c.geom1 in terrain:
+            leg, sign = legs[b2], 1.0
+        else:
+            continue
+        f6 = np.zeros(6)
+        mujoco.mj_contactForce(m, d, i, f6)
+        out[leg] += sign * (c.frame.reshape(3, 3).T @ f6[:3])
+    return out
+
+
+def test_sole_forces_equal_mujocos_contact_forces_under_a_sideways_push():
+    plant = _plant("sim.push_time_s=0.3", "sim.push_duration_s=0.4", "sim.push_force_n=[40, 60, 0]")
+    _hold(plant, _stance(plant))
+    tangential = 0.0
+    for _ in range(12):
+        plant.step(50)
+        got, want = plant.truth().foot_force_n, _sole_forces_by_mj_contact_force(plant)
+        np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-9)
+        tangential = max(tangential, float(np.abs(got[:, :2]).max()))
+    assert tangential > 5.0  # friction carried the push: the frames and signs mattered
+
+
 def test_soles_stay_parallel_to_the_body():
     plant = _plant()
     q = _stance(plant)
