@@ -100,7 +100,7 @@ class PlantTruth:
     foot_pos_m: np.ndarray  # (4, 3) sole points
     foot_height_m: np.ndarray  # (4,) sole point above the terrain below it
     foot_contact: np.ndarray  # (4,) bool: the sole touches the terrain
-    foot_force_n: np.ndarray  # (4, 3) contact force of the terrain on each sole
+    foot_force_n: np.ndarray  # (4, 3) contact force of the terrain on each sole (NaN: not asked)
 
 
 def rpy_of_quat(w: float, x: float, y: float, z: float) -> tuple[float, float, float]:
@@ -467,7 +467,9 @@ class Plant:
         d = self.data
         return quat_to_rpy(d.qpos[3:7]), d.qvel[3:6].copy()
 
-    def truth(self) -> PlantTruth:
+    def truth(self, forces: bool = True) -> PlantTruth:
+        """The true state now. ``forces=False`` leaves ``foot_force_n`` NaN (the contact
+        force of every sole contact costs about half of this call; contacts are kept)."""
         m, d = self.model, self.data
         q, qd, tau = self.joint_state()
         foot_pos = d.site_xpos[self._sole_site].copy()
@@ -475,7 +477,7 @@ class Plant:
             height = foot_pos[:, 2].copy()
         else:
             height = np.array([p[2] - self._terrain_height(p) for p in foot_pos])
-        force = np.zeros((4, 3))
+        force = np.zeros((4, 3)) if forces else np.full((4, 3), np.nan)
         contact = np.zeros(4, dtype=bool)
         n = d.ncon
         if n:
@@ -486,7 +488,9 @@ class Plant:
             leg = np.where(leg1 >= 0, leg1, leg2)
             sign = np.where(leg1 >= 0, -1.0, 1.0)  # force on geom2 from geom1 is +f
             keep = np.flatnonzero((leg >= 0) & (self._terrain_geom[g1] | self._terrain_geom[g2]))
-            if keep.size:
+            if keep.size and not forces:
+                contact[leg[keep]] = True
+            elif keep.size:
                 f6 = np.empty((keep.size, 6))  # each row written in place by MuJoCo
                 contact_force = mujoco.mj_contactForce
                 for k, i in enumerate(keep.tolist()):

@@ -195,9 +195,9 @@ class SimRobot:
         """Simulation time [s] (a whole number of physics steps)."""
         return self.plant.t_s
 
-    def truth(self) -> PlantTruth:
-        """The plant's true state now (see :class:`sim_bus.plant.PlantTruth`)."""
-        return self.plant.truth()
+    def truth(self, forces: bool = True) -> PlantTruth:
+        """The plant's true state now (see :meth:`sim_bus.plant.Plant.truth`)."""
+        return self.plant.truth(forces)
 
     def node(self, name: str) -> JointNode | SensorNode:
         """A node by name: a joint name (``fl_knee``) or attitude, gyro_roll, gyro_pitch."""

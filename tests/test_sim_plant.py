@@ -203,6 +203,10 @@ def test_sole_forces_equal_mujocos_contact_forces_under_a_sideways_push():
         np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-9)
         tangential = max(tangential, float(np.abs(got[:, :2]).max()))
     assert tangential > 5.0  # friction carried the push: the frames and signs mattered
+    light = plant.truth(forces=False)  # the metrics' call: same state, no force work
+    assert np.isnan(light.foot_force_n).all()
+    np.testing.assert_array_equal(light.foot_contact, plant.truth().foot_contact)
+    np.testing.assert_array_equal(light.foot_pos_m, plant.truth().foot_pos_m)
 
 
 def test_soles_stay_parallel_to_the_body():

@@ -456,7 +456,7 @@ async def run_walk(
             faults.extend(f)
             res = await rig.tick(_targets_array(targets))
             state = rig.robot_state(res)
-            metrics.update(rig.sim.truth(), plan, rig.period_s, t)
+            metrics.update(rig.sim.truth(forces=False), plan, rig.period_s, t)
             if observer is not None:
                 observer(t, state, plan, targets, rig)
             if progress and time.perf_counter() >= next_print:

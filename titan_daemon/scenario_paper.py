@@ -226,7 +226,7 @@ async def run_push_one(
                     rig.sim.push(f, push_s)
             res = await rig.tick(_targets_array(targets))
             state = rig.robot_state(res)
-            truth = rig.sim.truth()
+            truth = rig.sim.truth(forces=False)
             if t >= t_lift + _LIFT_S:
                 ts.append(t)
                 phis.append(phi1_of_truth(truth, support)[0])

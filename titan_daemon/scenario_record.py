@@ -218,7 +218,7 @@ class ScenarioRecorder:
             "body": body_payload(head, plan, est, feet_body),
             "gait": gait_payload(head, srv_state, plan, self.gait, self.cfg.gait.sway, True),
         }
-        truth = rig.sim.truth()
+        truth = rig.sim.truth(forces=False)
         payloads[SIM_TRUTH_STREAM] = {
             **head,
             "body_pos_m": _xyz(truth.body_pos_m),
