@@ -46,11 +46,11 @@ The loop's other threads (Zenoh publisher, MCAP writer) share the GIL: the tick 
 its sample last, just before it sleeps (the recorder's encoding of it waits for the next
 tick's reply round trip, which the loop would otherwise spend idle), and
 :func:`gc.freeze` after start-up keeps the cyclic GC from stopping every thread for
-~16 ms over the start-up objects. While the loop
-runs, the GC's full (generation 2) collection is not automatic: after the freeze it would
-come back every ~10 young collections with a cost that grows with what the run keeps
-(the one at start-up took 13-19 ms); it runs while the robot is disabled instead, at
-most every ``_IDLE_FULL_GC_S``.
+~16 ms over the start-up objects. While the loop runs, the GC's full (generation 2)
+collection is not automatic: after the freeze it would come back every ~10 young
+collections with a cost that grows with what the run keeps (the one at start-up took
+13-19 ms); it runs while the robot is disabled instead, at most every
+``_IDLE_FULL_GC_S``.
 The young generations (0.1-1 ms) stay automatic.
 """
 
