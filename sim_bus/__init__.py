@@ -10,3 +10,26 @@
 
 Import the submodules; this package module stays light (no MuJoCo import).
 """
+
+
+class StopRequest:
+    """A stop flag for signal handlers (``signal.signal(SIGTERM, stop.set)``), polled with
+    :meth:`is_set` like a :class:`threading.Event`.
+
+    Why not an Event: ``Event.set`` takes a lock, and a second signal arriving while the
+    first handler holds it runs the handler again in the same thread, which then waits for
+    that lock forever. It happens: a child with ``PR_SET_PDEATHSIG`` (the ``run --sim``
+    simulator) gets the signal once for every thread of its dying parent, and was found
+    deadlocked that way after the daemon was SIGKILLed. Setting an attribute takes none.
+    """
+
+    __slots__ = ("_set",)
+
+    def __init__(self) -> None:
+        self._set = False
+
+    def set(self, *_signal_args: object) -> None:
+        self._set = True
+
+    def is_set(self) -> bool:
+        return self._set

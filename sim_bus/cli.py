@@ -16,6 +16,7 @@ import sys
 import threading
 from collections.abc import Sequence
 
+from sim_bus import StopRequest
 from titan_daemon.config import Config, ConfigError, load_config
 
 EXIT_CONFIG = 2
@@ -180,11 +181,11 @@ def _run(args: argparse.Namespace) -> int:
             file=sys.stderr,
         )
         return EXIT_IO
-    stop = threading.Event()
+    stop = StopRequest()  # set from signal handlers (a second Ctrl-C must not deadlock)
     old = {}
     if threading.current_thread() is threading.main_thread():
         for sig in (signal.SIGTERM, signal.SIGINT):
-            old[sig] = signal.signal(sig, lambda *_: stop.set())
+            old[sig] = signal.signal(sig, stop.set)
     try:
         try:
             for target, fields, start, duration in faults:

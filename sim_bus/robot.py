@@ -46,6 +46,7 @@ import numpy as np
 from drivers.codec import COMMAND_DLC
 from titan_daemon.config import Config
 
+from . import StopRequest
 from .canbus import SimEnd, open_ends, unique_virtual_channels
 from .faults import (
     CAN_ERR_BUSOFF,
@@ -747,7 +748,7 @@ class SimRobot:
 
     def run_realtime(
         self,
-        stop: threading.Event,
+        stop: threading.Event | StopRequest,
         *,
         status_interval_s: float = 2.0,
         out: TextIO | None = sys.stdout,

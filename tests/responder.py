@@ -41,6 +41,7 @@ from drivers.codec import (
     decode_special,
 )
 from drivers.sensors import encode_attitude, encode_gyro
+from sim_bus import StopRequest
 from titan_daemon.config import Config, load_config
 
 __all__ = ["JointSim", "Script", "ScriptedResponder", "main", "open_buses", "remap_channels"]
@@ -319,15 +320,15 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 1
     script = Script(silent=_id_list(args.silent), delay_s=_delays(args.delay_ms))
     resp = ScriptedResponder(cfg, buses, script=script, sensors_hz=args.sensors_hz)
-    done = threading.Event()
+    done = StopRequest()  # not an Event: safe when signals come twice
     for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: done.set())
+        signal.signal(sig, done.set)
     resp.start()
     print("READY", flush=True)
     end = time.monotonic() + args.duration if args.duration > 0 else float("inf")
     try:
-        while not done.wait(0.1) and time.monotonic() < end:
-            pass
+        while not done.is_set() and time.monotonic() < end:
+            time.sleep(0.05)
     finally:
         resp.stop()
         resp.shutdown_buses()

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import signal
@@ -123,3 +124,42 @@ def test_the_process_stops_cleanly_on_sigterm():
             p.wait()
     assert p.returncode == 0, err
     assert "titan-sim: stopped" in out
+
+
+@pytest.mark.timeout(60)
+def test_a_burst_of_signals_still_stops_it():
+    """What a child with PR_SET_PDEATHSIG gets when the daemon dies (one SIGTERM per
+    exiting daemon thread): a handler that took a lock (threading.Event.set) could be
+    re-entered inside itself and wait for that lock forever (seen in the run --sim
+    simulator, 1 kill in ~10 under load). sim_bus.StopRequest takes no lock."""
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    p = subprocess.Popen(
+        [sys.executable, "-m", "sim_bus.cli", "--interface", "virtual", "--status-interval", "0.2"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=env,
+    )
+    try:
+        assert p.stdout.readline().startswith("titan-sim: virtual")
+        assert p.stdout.readline().startswith("titan-sim t=")
+        for k in range(300):
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(p.pid, signal.SIGTERM if k % 2 else signal.SIGINT)
+        out, err = p.communicate(timeout=20)
+    finally:
+        if p.poll() is None:
+            p.kill()
+            p.wait()
+    assert p.returncode == 0, err
+    assert "titan-sim: stopped" in out
+
+
+def test_stop_request_is_set_by_a_signal_handler_call():
+    from sim_bus import StopRequest
+
+    stop = StopRequest()
+    assert not stop.is_set()
+    stop.set(signal.SIGTERM, None)  # the handler's arguments
+    stop.set()
+    assert stop.is_set()

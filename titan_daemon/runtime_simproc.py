@@ -42,7 +42,6 @@ import signal
 import socket
 import struct
 import sys
-import threading
 import time
 from collections.abc import Sequence
 from typing import Any
@@ -302,6 +301,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     import tomllib
 
+    from sim_bus import StopRequest
     from sim_bus.faults import parse_fault_spec
     from sim_bus.robot import SimRobot
     from titan_daemon.config import ConfigError, parse_config
@@ -331,9 +331,9 @@ def main(argv: Sequence[str] | None = None) -> int:
             return 2
         gc.collect()
         gc.freeze()  # no full collection over MuJoCo's and the model's objects mid-run
-        stop = threading.Event()
+        stop = StopRequest()  # not an Event: PDEATHSIG comes once per dying daemon thread
         for sig in (signal.SIGTERM, signal.SIGINT):
-            signal.signal(sig, lambda *_: stop.set())
+            signal.signal(sig, stop.set)
         tr = sim.truth()
         say(
             {
