@@ -146,13 +146,16 @@ def test_a_burst_of_signals_still_stops_it():
         for k in range(300):
             with contextlib.suppress(ProcessLookupError):
                 os.kill(p.pid, signal.SIGTERM if k % 2 else signal.SIGINT)
-        out, err = p.communicate(timeout=20)
+        out, err = p.communicate(timeout=20)  # a deadlocked handler never returns
     finally:
         if p.poll() is None:
             p.kill()
             p.wait()
-    assert p.returncode == 0, err
-    assert "titan-sim: stopped" in out
+    # The first signal stops it; one that lands after it restored the default handlers on
+    # its way out terminates it (-SIGTERM, -SIGINT): either way it ended.
+    assert p.returncode in (0, -signal.SIGTERM, -signal.SIGINT), err
+    if p.returncode == 0:
+        assert "titan-sim: stopped" in out
 
 
 def test_stop_request_is_set_by_a_signal_handler_call():
