@@ -417,9 +417,9 @@ class _PipeBus(can.BusABC):
                 os.close(fd)
 
 
-@pytest.mark.asyncio
-@pytest.mark.timeout(20)
-async def test_poll_handles_every_waiting_frame_at_once_and_nothing_when_down():
+def _pipe_bus_rig() -> tuple[BusManager, dict[str, _PipeBus], str, list[int]]:
+    """A BusManager on _PipeBus channels, handler of id 0 on the first channel appending
+    the first data byte of each frame to the returned list."""
     buses: dict[str, _PipeBus] = {}
 
     def factory(_interface, channel, _filters):
@@ -429,15 +429,25 @@ async def test_poll_handles_every_waiting_frame_at_once_and_nothing_when_down():
     cfg = make_config()
     bm = BusManager(cfg.can, bus_factory=factory)
     ch = cfg.can.channels[0]
-    got = []
+    got: list[int] = []
     bm.register(ch, 0x000, 6, lambda m, t: got.append(m.data[0]))
+    return bm, buses, ch, got
+
+
+def _numbered_frames(n: int) -> list[can.Message]:
+    return [
+        can.Message(arbitration_id=0x000, data=bytes([i % 256] * 6), is_extended_id=False)
+        for i in range(n)
+    ]
+
+
+@pytest.mark.asyncio
+@pytest.mark.timeout(20)
+async def test_poll_handles_every_waiting_frame_at_once_and_nothing_when_down():
+    bm, buses, ch, got = _pipe_bus_rig()
     n = 3 * 64 + 5  # more than one reader batch: poll is not bounded by RX_BATCH
     async with bm:
-        frames = [
-            can.Message(arbitration_id=0x000, data=bytes([i % 256] * 6), is_extended_id=False)
-            for i in range(n)
-        ]
-        buses[ch].put(frames)
+        buses[ch].put(_numbered_frames(n))
         assert bm.channel(ch).poll() == n  # synchronously, before the loop ran a reader
         assert got == [i % 256 for i in range(n)]
         assert bm.channel(ch).poll() == 0
@@ -452,25 +462,10 @@ async def test_poll_handles_every_waiting_frame_at_once_and_nothing_when_down():
 async def test_fd_bus_is_drained_in_batches_on_the_loop():
     from drivers.bus import RX_BATCH
 
-    buses: dict[str, _PipeBus] = {}
-
-    def factory(_interface, channel, _filters):
-        buses[channel] = _PipeBus(channel)
-        return buses[channel]
-
-    cfg = make_config()
-    bm = BusManager(cfg.can, bus_factory=factory)
-    ch = cfg.can.channels[0]
-    got = []
-    bm.register(ch, 0x000, 6, lambda m, t: got.append(m.data[0]))
+    bm, buses, ch, got = _pipe_bus_rig()
     n = 2 * RX_BATCH + 22
     async with bm:
-        buses[ch].put(
-            [
-                can.Message(arbitration_id=0x000, data=bytes([i % 256] * 6), is_extended_id=False)
-                for i in range(n)
-            ]
-        )
+        buses[ch].put(_numbered_frames(n))
         seen = []
         for _ in range(20):
             await asyncio.sleep(0)

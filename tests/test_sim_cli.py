@@ -100,8 +100,10 @@ def test_bad_input_exits_2_naming_the_problem(capsys, argv, msg):
     assert msg in capsys.readouterr().err
 
 
-@pytest.mark.timeout(60)
-def test_the_process_stops_cleanly_on_sigterm():
+@contextlib.contextmanager
+def _running_titan_sim():
+    """``titan-sim --interface virtual`` as a process, yielded once its first status line
+    is out (its signal handlers are installed then); killed if it is still running."""
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     p = subprocess.Popen(
         [sys.executable, "-m", "sim_bus.cli", "--interface", "virtual", "--status-interval", "0.2"],
@@ -113,15 +115,20 @@ def test_the_process_stops_cleanly_on_sigterm():
     try:
         first = p.stdout.readline()
         assert first.startswith("titan-sim: virtual"), first + p.stderr.read()
-        line = p.stdout.readline()
-        assert line.startswith("titan-sim t=")
-        time.sleep(0.1)
-        p.send_signal(signal.SIGTERM)
-        out, err = p.communicate(timeout=20)
+        assert p.stdout.readline().startswith("titan-sim t=")
+        yield p
     finally:
         if p.poll() is None:
             p.kill()
             p.wait()
+
+
+@pytest.mark.timeout(60)
+def test_the_process_stops_cleanly_on_sigterm():
+    with _running_titan_sim() as p:
+        time.sleep(0.1)
+        p.send_signal(signal.SIGTERM)
+        out, err = p.communicate(timeout=20)
     assert p.returncode == 0, err
     assert "titan-sim: stopped" in out
 
@@ -132,25 +139,11 @@ def test_a_burst_of_signals_still_stops_it():
     exiting daemon thread): a handler that took a lock (threading.Event.set) could be
     re-entered inside itself and wait for that lock forever (seen in the run --sim
     simulator, 1 kill in ~10 under load). sim_bus.StopRequest takes no lock."""
-    env = dict(os.environ, PYTHONUNBUFFERED="1")
-    p = subprocess.Popen(
-        [sys.executable, "-m", "sim_bus.cli", "--interface", "virtual", "--status-interval", "0.2"],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-        env=env,
-    )
-    try:
-        assert p.stdout.readline().startswith("titan-sim: virtual")
-        assert p.stdout.readline().startswith("titan-sim t=")
+    with _running_titan_sim() as p:
         for k in range(300):
             with contextlib.suppress(ProcessLookupError):
                 os.kill(p.pid, signal.SIGTERM if k % 2 else signal.SIGINT)
         out, err = p.communicate(timeout=20)  # a deadlocked handler never returns
-    finally:
-        if p.poll() is None:
-            p.kill()
-            p.wait()
     # The first signal stops it; one that lands after it restored the default handlers on
     # its way out terminates it (-SIGTERM, -SIGINT): either way it ended.
     assert p.returncode in (0, -signal.SIGTERM, -signal.SIGINT), err
