@@ -132,11 +132,10 @@ def test_push_bc_recovers_where_the_soles_alone_do_not():
 # ----------------------------------------------------------------------------- walks
 
 
-def _gt(feedback: str, walk_s: float | None, **gait) -> dict:
-    cfg = _with(CFG, control={"feedback": feedback})
-    if gait:
-        cfg = _with(cfg, gait=gait)
-    return run_scenario(cfg, "generalized-trot", walk_s)
+def _walk(name: str, feedback: str, **sections) -> dict:
+    """Scenario ``name`` at its default duration with ``feedback`` and config overrides
+    per section (``gait={...}``, ``sim={...}``)."""
+    return run_scenario(_with(CFG, control={"feedback": feedback}, **sections), name, None)
 
 
 @pytest.mark.slow
@@ -159,18 +158,11 @@ def test_generalized_trot_bc_halves_phi1(gait):
     """Fig. 20, 21: phi1_rms with bc at most half of that without feedback, over the
     scenario's four cycles (measured: none 11.1 deg, bc 4.6 deg; over two cycles the
     ratio is 0.71, the first falls are alike)."""
-    none = _gt("none", None, **gait)
-    bc = _gt("bc", None, **gait)
+    none = _walk("generalized-trot", "none", gait=gait)
+    bc = _walk("generalized-trot", "bc", gait=gait)
     assert not none["fell"] and not bc["fell"]
     assert none["phi1_rms_deg"] > 1.0  # the feedforward alone tilts at this slow cycle
     assert bc["phi1_rms_deg"] <= 0.5 * none["phi1_rms_deg"]
-
-
-def _step(feedback: str, walk_s: float | None, **sim) -> dict:
-    cfg = _with(CFG, control={"feedback": feedback})
-    if sim:
-        cfg = _with(cfg, sim=sim)
-    return run_scenario(cfg, "step", walk_s)
 
 
 @pytest.mark.slow
@@ -179,7 +171,7 @@ def _step(feedback: str, walk_s: float | None, **sim) -> dict:
 def test_step_without_feedback_tilts_or_strikes(sim):
     """Fig. 23: without control the body tilts strongly or a swing leg touches the
     ground (the scenario's 20 s: one cycle of four-leg pre-sway, one cycle of walk)."""
-    r = _step("none", None, **sim)
+    r = _walk("step", "none", sim=sim)
     assert r["phi1_max_deg"] > 5.0 or r["swing_contacts"] > 0
 
 
@@ -193,7 +185,7 @@ def test_step_without_feedback_tilts_or_strikes(sim):
     "lowering at the tilt-corrected clearance: 139 contacts (scenario_paper doc)",
 )
 def test_step_bc_no_swing_contact_and_half_the_tilt():
-    none = _step("none", None)
-    bc = _step("bc", None)
+    none = _walk("step", "none")
+    bc = _walk("step", "bc")
     assert bc["swing_contacts"] == 0
     assert bc["phi1_max_deg"] <= 0.5 * none["phi1_max_deg"]
