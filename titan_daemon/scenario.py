@@ -412,8 +412,9 @@ def _targets_array(targets: Any) -> np.ndarray:
 
 
 # Called once per control tick after the replies and sensors of that tick are in:
-# observer(t_s, state, plan, targets, rig). Recording and scenario-specific metrics hook here.
-TickObserver = Callable[[float, RobotState, Any, Any, "LockstepRig"], None]
+# observer(t_s, state, plan, targets, rig, truth): truth is the plant's after the tick, without
+# the sole forces (Plant.truth(forces=False), the metrics' own). Recording hooks here.
+TickObserver = Callable[[float, RobotState, Any, Any, "LockstepRig", Any], None]
 
 
 async def run_walk(
@@ -456,9 +457,10 @@ async def run_walk(
             faults.extend(f)
             res = await rig.tick(_targets_array(targets))
             state = rig.robot_state(res)
-            metrics.update(rig.sim.truth(forces=False), plan, rig.period_s, t)
+            truth = rig.sim.truth(forces=False)
+            metrics.update(truth, plan, rig.period_s, t)
             if observer is not None:
-                observer(t, state, plan, targets, rig)
+                observer(t, state, plan, targets, rig, truth)
             if progress and time.perf_counter() >= next_print:
                 next_print = time.perf_counter() + 0.5
                 print(

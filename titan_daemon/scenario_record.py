@@ -178,7 +178,7 @@ class ScenarioRecorder:
 
     # ------------------------------------------------------------------ per tick
 
-    def __call__(self, t: float, state: Any, plan: Any, targets: Any, rig: Any) -> None:
+    def __call__(self, t: float, state: Any, plan: Any, targets: Any, rig: Any, truth: Any) -> None:
         w0 = time.perf_counter()
         self._t_ns = t_ns = round(t * 1e9)
         if self._t_first is None:
@@ -218,7 +218,6 @@ class ScenarioRecorder:
             "body": body_payload(head, plan, est, feet_body),
             "gait": gait_payload(head, srv_state, plan, self.gait, self.cfg.gait.sway, True),
         }
-        truth = rig.sim.truth(forces=False)
         payloads[SIM_TRUTH_STREAM] = {
             **head,
             "body_pos_m": _xyz(truth.body_pos_m),
