@@ -2,7 +2,7 @@
 
 The DBC is derived, not hand-written, so it cannot drift from the codecs: joint ids
 and per-joint quantisation ranges come from the config. Regenerate after changing
-them (tests/test_dbc.py checks the shipped file against the default config)::
+them (tests/unit/test_dbc.py checks the shipped file against the default config)::
 
     python -c "from drivers.dbc import generate_dbc; from titan_daemon.config import Config; \
         print(generate_dbc(Config()), end='')" > configs/titan8.dbc

@@ -18,11 +18,11 @@ from titan_daemon.config import Config, ConfigError, load_config, reference_mark
 
 # Modules that add commands; a module that is not there yet is skipped.
 COMMAND_MODULES = (
-    "titan_daemon.paper",
-    "titan_daemon.scenario",
-    "titan_daemon.service",
-    "titan_daemon.monitor",
-    "titan_daemon.recorder",
+    "titan_daemon.paper.section2",
+    "titan_daemon.lockstep.scenario",
+    "titan_daemon.service.app",
+    "titan_daemon.telemetry.monitor",
+    "titan_daemon.recording.writer",
 )
 
 EXIT_CONFIG = 2

@@ -1,6 +1,6 @@
 """Per-tick cost of the attitude feedback (Sec. 3) in the trot controller.
 
-    python tests/bench/bench_attitude.py [--json] [--repeat N]
+    python -m tests.bench.bench_attitude [--json] [--repeat N]
 
 Every figure is the median over N timed batches of the time per call, in microseconds,
 next to a baseline measured in the same run:
@@ -25,8 +25,8 @@ import sys
 from dataclasses import replace
 
 import numpy as np
-from timing import per_call_us
 
+from tests.bench.timing import per_call_us
 from titan_daemon.config import load_config
 from titan_daemon.control.attitude import make_feedback
 from titan_daemon.control.trot import NoFeedback, RobotState, TrotController

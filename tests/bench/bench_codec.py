@@ -13,7 +13,7 @@ once, ``strict=False``, no choice decoding). Target: ours at least 20 times fast
 than cantools. Timings are interleaved repeats (the machine is shared): medians, with
 the spread (min..max over the repeats) in the JSON.
 
-    python tests/bench/bench_codec.py [--number 4000] [--repeats 9] [--json]
+    python -m tests.bench.bench_codec [--number 4000] [--repeats 9] [--json]
 """
 
 from __future__ import annotations

@@ -1,7 +1,7 @@
 """Benchmark: JointBus.cycle() of 12 joints vs a bare python-can send/recv loop.
 
 Both run on python-can's ``virtual`` interface (4 channels, 3 joints each) against
-the same scripted responder (tests/responder.py, one thread per channel) and move the
+the same scripted responder (tests/support/responder.py, one thread per channel) and move the
 same frames: 12 MIT commands out, 12 replies back. The bare loop only sends
 pre-encoded frames and blocks in ``bus.recv`` until it has the 12 replies (no decode,
 no counters, no asyncio); ours encodes, sends, awaits the replies on the asyncio loop
@@ -9,7 +9,7 @@ through python-can's Notifier, decodes them into model-space states and keeps th
 counters. Target: ours costs at most 1.5 times the bare loop. A third figure shows the
 floor: python-can's Notifier on the loop with a listener that only counts the replies.
 
-    python tests/bench/bench_cycle.py [--cycles 2000] [--repeats 5] [--json]
+    python -m tests.bench.bench_cycle [--cycles 2000] [--repeats 5] [--json]
 
 Figures are medians over ``--repeats`` interleaved runs (the machine is shared).
 """
@@ -23,17 +23,13 @@ import statistics
 import sys
 import time
 import uuid
-from pathlib import Path
 
 import can
-
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # tests/ for the responder
-
-from responder import ScriptedResponder, open_buses, remap_channels
 
 from drivers.bus import BusManager
 from drivers.codec import JointCodec, Ranges
 from drivers.joint_bus import JointBus, JointTarget
+from tests.support.responder import ScriptedResponder, open_buses, remap_channels
 from titan_daemon.config import Config
 
 TARGET_RATIO = 1.5

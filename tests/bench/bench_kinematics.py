@@ -1,6 +1,6 @@
 """Per-tick cost of the leg kinematics (and of the gait and swing queries of one tick).
 
-    python tests/bench/bench_kinematics.py [--json] [--repeat N]
+    python -m tests.bench.bench_kinematics [--json] [--repeat N]
 
 Every figure is the median over N timed batches of the time per call, in microseconds,
 next to a baseline measured in the same run:
@@ -24,8 +24,8 @@ import sys
 
 import numpy as np
 from scipy.optimize import least_squares
-from timing import per_call_us
 
+from tests.bench.timing import per_call_us
 from titan_daemon.config import Config
 from titan_daemon.control.gait import GaitSchedule
 from titan_daemon.control.kinematics import LegKinematics

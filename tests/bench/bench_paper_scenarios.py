@@ -1,6 +1,6 @@
 """The paper scenarios' feedback comparisons, with their spread over noise seeds.
 
-    python tests/bench/bench_paper_scenarios.py [--seeds 0 1 2] [--only generalized-trot]
+    python -m tests.bench.bench_paper_scenarios [--seeds 0 1 2] [--only generalized-trot]
 
 Runs generalized-trot and step (none vs bc) and the 8 deg push (none vs bc), each with the
 sensor-noise seeds given (``sim.seed``). The spread over seeds tells a robust figure from a
@@ -29,7 +29,7 @@ def _with(cfg: Any, **sections: dict[str, Any]) -> Any:
 
 def walk(name: str, feedback: str, seed: int) -> dict[str, Any]:
     from titan_daemon.config import Config
-    from titan_daemon.scenario import run_scenario
+    from titan_daemon.lockstep.scenario import run_scenario
 
     cfg = _with(Config(), control={"feedback": feedback}, sim={"seed": seed})
     return run_scenario(cfg, name, None)
@@ -37,7 +37,7 @@ def walk(name: str, feedback: str, seed: int) -> dict[str, Any]:
 
 def push(feedback: str, seed: int) -> dict[str, Any]:
     from titan_daemon.config import Config
-    from titan_daemon.scenario_paper import run_push_one
+    from titan_daemon.lockstep.paper_scenarios import run_push_one
 
     cfg = _with(
         Config(),

@@ -1,6 +1,6 @@
 """Benchmark of the MCAP recorder against a bare mcap Writer loop, measured in the same run.
 
-    python tests/bench/bench_recorder.py [--ticks N] [--loop-s S] [--json]
+    python -m tests.bench.bench_recorder [--ticks N] [--loop-s S] [--json]
 
 Figures (each next to its baseline):
 
@@ -31,11 +31,11 @@ from pathlib import Path
 
 from mcap.writer import CompressionType, Writer
 
-from titan_daemon import recorder as rec_mod
-from titan_daemon import streams as streams_mod
 from titan_daemon.config import Config
-from titan_daemon.recorder import Recorder, frame_transforms
-from titan_daemon.streams import STREAMS, example_payload, schema_of
+from titan_daemon.recording import writer as rec_mod
+from titan_daemon.recording.writer import Recorder, frame_transforms
+from titan_daemon.runtime import streams as streams_mod
+from titan_daemon.runtime.streams import STREAMS, example_payload, schema_of
 
 PERIOD_S = 0.002
 

@@ -1,11 +1,11 @@
 """Speed of ``titan-daemon scenario flat-trot`` (the issue's target: 10x real time) next to
 the simulator's own speed, measured in the same run.
 
-    python tests/bench/bench_scenario.py [--walk 5] [--rounds 3] [--json]
+    python -m tests.bench.bench_scenario [--walk 5] [--rounds 3] [--json]
 
 Per round, interleaved so that a load change on this shared machine hits all figures:
 
-* ``scenario``: :func:`titan_daemon.scenario.run_walk` of flat-trot at the defaults
+* ``scenario``: :func:`titan_daemon.lockstep.scenario.run_walk` of flat-trot at the defaults
   (stand-up, ``--walk`` seconds of walking, the stop): the whole path, controller ->
   drivers -> virtual CAN -> emulated joints -> MuJoCo -> sensors -> drivers, with the
   metrics from the plant's truth; real-time factor = sim time / wall time of the loop;
@@ -27,12 +27,11 @@ import statistics
 import sys
 import time
 from collections import defaultdict
-from pathlib import Path
 from typing import Any
 
 
 def scenario_rtf(cfg: Any, walk_s: float) -> dict[str, float]:
-    from titan_daemon import scenario
+    from titan_daemon.lockstep import scenario
 
     t0 = time.perf_counter()
     r = asyncio.run(scenario.run_walk(cfg, walk_s=walk_s, name="flat-trot"))
@@ -43,8 +42,8 @@ def scenario_rtf(cfg: Any, walk_s: float) -> dict[str, float]:
 def tick_split(cfg: Any, walk_s: float) -> dict[str, float]:
     """Microseconds per tick in each part of the scenario loop (one instrumented run)."""
     from sim_bus.robot import SimRobot
-    from titan_daemon import scenario
     from titan_daemon.control.trot import TrotController
+    from titan_daemon.lockstep import scenario
 
     acc: dict[str, float] = defaultdict(float)
     parts = [
@@ -146,5 +145,4 @@ def main() -> int:
 
 
 if __name__ == "__main__":
-    sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
     sys.exit(main())

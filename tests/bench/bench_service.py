@@ -16,7 +16,7 @@ directory. Figures from the daemon's own summary (its LoopTiming histograms, 1 u
 Baselines measured in the same run: telemetry and recording off (their cost per tick is
 the difference), and the wait with asyncio timers only (``service.precise_wait_s = 0``).
 
-    python tests/bench/bench_service.py [--seconds 10] [--repeat 3] [--json] [--quick]
+    python -m tests.bench.bench_service [--seconds 10] [--repeat 3] [--json] [--quick]
 """
 
 from __future__ import annotations
@@ -28,7 +28,6 @@ import socket
 import subprocess
 import sys
 import tempfile
-from pathlib import Path
 
 
 def free_port() -> int:
@@ -180,5 +179,4 @@ def main() -> int:
 
 
 if __name__ == "__main__":
-    sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
     sys.exit(main())

@@ -1,6 +1,6 @@
 """Benchmark of the lockstep simulator (same as ``titan-sim bench``).
 
-    python tests/bench/bench_sim.py [--json] [--seconds S] [--control-hz HZ]
+    python -m tests.bench.bench_sim [--json] [--seconds S] [--control-hz HZ]
 
 Lockstep plant + emulated nodes + python-can virtual bus with a trivial stand
 controller; prints the real-time factor and the cost per control period (physics,

@@ -1,6 +1,6 @@
 """Benchmark: ``titan-daemon paper table1`` runs in well under a second.
 
-Run: ``python tests/bench/bench_table1.py [--json] [--repeat N]``
+Run: ``python -m tests.bench.bench_table1 [--json] [--repeat N]``
 
 Figures, each next to a baseline measured in the same run (the machines are shared and
 absolute times drift):
@@ -52,9 +52,9 @@ def main() -> int:
     ap.add_argument("--process-repeat", type=int, default=5, help="timed process starts")
     args = ap.parse_args()
 
-    from titan_daemon import paper
     from titan_daemon.cli import main as cli_main
     from titan_daemon.control import sway
+    from titan_daemon.paper import section2 as paper
 
     th = math.radians(30.0)
 

@@ -1,6 +1,6 @@
 """Per-tick cost of TrotController.step (12 joints, no feedback) next to baselines.
 
-    python tests/bench/bench_trot.py [--json] [--cycles N] [--rounds R]
+    python -m tests.bench.bench_trot [--json] [--cycles N] [--rounds R]
 
 The controller walks the default gait (trot, T = 1 s, 0.2 m/s, 3D sway, CoM planning,
 dynamic feed-forward); every call of ``step(None, t)`` at the 500 Hz tick times of N

@@ -1,4 +1,4 @@
-"""Timing helper shared by the benchmark scripts (run as ``python tests/bench/bench_x.py``,
+"""Timing helper shared by the benchmark scripts (run as ``python -m tests.bench.bench_x``,
 which puts this folder on sys.path)."""
 
 from __future__ import annotations

@@ -69,12 +69,12 @@ async def _wait_for(predicate, timeout_s: float, poll_s: float = 0.02) -> bool:
 async def test_cycle_twelve_joints_on_four_channels_against_responder_process(
     spawn, make_config, vcan_channels
 ):
-    """100 cycles of 12 joints on vcan0..3, answered by tests.responder in another process
+    """100 cycles of 12 joints on vcan0..3, answered by tests.support.responder in another process
     that also streams sensor frames on vcan0; every frame is accounted for on both sides."""
     overrides = ["joints[4].direction=-1", "joints[4].offset_rad=0.25"]
     config = make_config(*overrides)
     sets = [arg for o in overrides for arg in ("--set", o)]
-    argv = ["-m", "tests.responder", "--interface", "socketcan"]
+    argv = ["-m", "tests.support.responder", "--interface", "socketcan"]
     argv += ["--channels", ",".join(vcan_channels), "--sensors-hz", "50", *sets]
     responder = spawn(argv)  # the buses below open after it is ready: it sees every frame
     buses = BusManager(config.can)
@@ -125,7 +125,7 @@ async def test_cycle_twelve_joints_on_four_channels_against_responder_process(
 def in_process_responder(make_config):
     """The scripted responder on its own raw SocketCAN sockets, in threads of this process
     (so a test can change its script while it runs)."""
-    from tests.responder import Script, ScriptedResponder, open_buses
+    from tests.support.responder import Script, ScriptedResponder, open_buses
 
     config = make_config("joints[7].direction=-1", "joints[7].offset_rad=-0.5")
     responder_buses = open_buses("socketcan", config.can.channels)

@@ -1,6 +1,6 @@
 """The sensor reader over a real vcan link, fed by a sensor-sender in another process.
 
-The sender (tests/vcan/peer.py) encodes its frames with cantools from configs/titan8.dbc,
+The sender (tests/support/vcan_peer.py) encodes its frames with cantools from configs/titan8.dbc,
 so the values read back check our decoder against an independent encoder, across the
 kernel's CAN sockets.
 """

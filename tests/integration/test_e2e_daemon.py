@@ -1,0 +1,378 @@
+"""``titan-daemon run --sim`` as a real process, watched from a Zenoh client written here.
+
+Loopback only: the daemon listens on tcp/127.0.0.1:<free port>, multicast scouting off
+(the built-in session config), and the test's session is a client of that endpoint.
+Every wait is bounded; every daemon is stopped (SIGTERM, then SIGKILL) by the fixture.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from collections import defaultdict
+from pathlib import Path
+
+import pytest
+import zenoh
+
+from titan_daemon.runtime.streams import STREAMS
+from titan_daemon.telemetry.server import KeySpace, client_config
+
+pytestmark = [pytest.mark.slow]
+
+KEYS = KeySpace("titan8")
+RATE_HZ = 100.0  # zenoh.telemetry_rate_hz (default)
+MAX_MISSED = 50  # control.max_missed_replies of these runs (100 ms at 500 Hz)
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def wait_for(pred, timeout: float, step: float = 0.05):
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        v = pred()
+        if v:
+            return v
+        time.sleep(step)
+    return pred()
+
+
+class Daemon:
+    """One ``titan-daemon run --sim`` process and a Zenoh client watching it."""
+
+    def __init__(self, tmp: Path, *args: str, notify: str | None = None) -> None:
+        self.port = free_port()
+        self.dir = tmp / "recordings"
+        env = dict(os.environ)
+        env.pop("NOTIFY_SOCKET", None)
+        if notify:
+            env["NOTIFY_SOCKET"] = notify
+        cmd = [
+            sys.executable,
+            "-m",
+            "titan_daemon.cli",
+            "run",
+            "--sim",
+            "--set",
+            f'zenoh.listen=["tcp/127.0.0.1:{self.port}"]',
+            "--set",
+            f"recorder.dir={self.dir}",
+            "--set",
+            "service.status_interval_s=0",
+            "--set",
+            "service.lock_memory=false",
+            "--set",
+            "control.stand_up_s=1.0",
+            "--set",
+            "control.sit_down_s=1.0",
+            # a busy CI machine delays the simulator process: generous fault thresholds
+            # (the reasons under test do not depend on them, only how soon they come)
+            "--set",
+            f"control.max_missed_replies={MAX_MISSED}",
+            "--set",
+            "sensors.stale_after_s=0.1",
+            *args,
+        ]
+        self.stderr = open(tmp / "daemon.err", "w+")  # noqa: SIM115 - closed in close()
+        self.proc = subprocess.Popen(
+            cmd, stdout=subprocess.PIPE, stderr=self.stderr, text=True, env=env, cwd=tmp
+        )
+        self.samples: dict[str, list[tuple[float, dict]]] = defaultdict(list)
+        self._lock = threading.Lock()
+        self.session = self._connect()
+        self.sub = self.session.declare_subscriber(KEYS.telemetry_all, self._on_sample)
+
+    def _connect(self) -> zenoh.Session:
+        end = time.monotonic() + 30
+        while True:
+            if self.proc.poll() is not None:
+                raise AssertionError(f"daemon exited {self.proc.returncode}: {self.log()}")
+            try:
+                return zenoh.open(client_config(f"tcp/127.0.0.1:{self.port}"))
+            except zenoh.ZError:
+                if time.monotonic() > end:
+                    raise
+                time.sleep(0.2)
+
+    def _on_sample(self, s: zenoh.Sample) -> None:  # zenoh thread
+        stream = str(s.key_expr).rsplit("/", 1)[-1]
+        d = json.loads(s.payload.to_bytes())
+        with self._lock:
+            self.samples[stream].append((time.monotonic(), d))
+
+    def latest(self, stream: str) -> dict | None:
+        with self._lock:
+            return self.samples[stream][-1][1] if self.samples[stream] else None
+
+    def count_since(self, stream: str, t: float) -> int:
+        with self._lock:
+            return sum(1 for tr, _ in self.samples[stream] if tr >= t)
+
+    def query(self, key: str, payload: str | None = None) -> tuple[str, dict]:
+        kw = {"timeout": 5.0}
+        if payload is not None:
+            kw["payload"] = payload
+        replies = list(self.session.get(key, **kw))
+        assert len(replies) == 1, f"{len(replies)} replies from {key}"
+        r = replies[0]
+        if r.ok is not None:
+            return "ok", json.loads(r.ok.payload.to_string())
+        return "err", json.loads(r.err.payload.to_string())
+
+    def status(self) -> dict:
+        return self.query(KEYS.status)[1]
+
+    def command(self, verb: str, payload: dict | str) -> tuple[str, dict]:
+        text = payload if isinstance(payload, str) else json.dumps(payload)
+        return self.query(KEYS.cmd(verb), text)
+
+    def wait_state(self, state: str, timeout: float) -> dict:
+        st = wait_for(lambda: (s := self.status())["state"] == state and s, timeout, 0.1)
+        assert st, f"not {state} within {timeout} s: {self.status()}\n{self.log()}"
+        return st
+
+    def stop(self, sig: int = signal.SIGTERM, timeout: float = 30.0) -> tuple[int, str]:
+        self.proc.send_signal(sig)
+        out, _ = self.proc.communicate(timeout=timeout)
+        return self.proc.returncode, out
+
+    def log(self) -> str:
+        self.stderr.flush()
+        self.stderr.seek(0)
+        return self.stderr.read()[-4000:]
+
+    def close(self) -> None:
+        with contextlib.suppress(Exception):
+            self.sub.undeclare()
+            self.session.close()
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGTERM)
+            try:
+                self.proc.wait(15)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait(5)
+        self.stderr.close()
+
+
+@pytest.fixture
+def daemons(tmp_path):
+    made: list[Daemon] = []
+
+    def start(*args: str, notify: str | None = None, sub: str = "d") -> Daemon:
+        d = tmp_path / f"{sub}{len(made)}"
+        d.mkdir()
+        made.append(Daemon(d, *args, notify=notify))
+        return made[-1]
+
+    yield start
+    for d in made:
+        d.close()
+
+
+class FakeSystemd:
+    def __init__(self, path: str) -> None:
+        self.sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+        self.sock.bind(path)
+        self.sock.setblocking(False)
+        self.lines: list[str] = []
+
+    def drain(self) -> list[str]:
+        with contextlib.suppress(BlockingIOError):
+            while True:
+                self.lines += self.sock.recv(65536).decode().split("\n")
+        return self.lines
+
+
+def alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    # a zombie still answers kill(0): look at its state
+    with contextlib.suppress(OSError):
+        return Path(f"/proc/{pid}/stat").read_text().split()[2] != "Z"
+    return False
+
+
+# --------------------------------------------------------------------------- the main run
+
+
+@pytest.mark.timeout(90)
+def test_run_sim_telemetry_commands_and_clean_sigterm(daemons, tmp_path):
+    from mcap.reader import make_reader
+
+    sd = FakeSystemd(str(tmp_path / "notify"))
+    d = daemons("--set", "service.walk_on_start=false", notify=str(tmp_path / "notify"))
+    st = d.wait_state("standing", 30)
+    assert st["mode"] == "sim" and st["faults"] == []
+    # the loop runs at its rate (ticks skipped only when this shared host stalls it: the
+    # figure itself is the benchmark's, tests/bench/bench_service.py)
+    assert st["loop"]["rate_hz"] > 0.5 * 500
+
+    # every stream at >= 90 % of the configured rate, over 2 s
+    t0 = time.monotonic()
+    time.sleep(2.0)
+    for stream in STREAMS:
+        rate = d.count_since(stream, t0) / (time.monotonic() - t0)
+        assert rate >= 0.9 * RATE_HZ, f"{stream}: {rate:.1f} Hz"
+
+    # a bad command gets an error reply and changes nothing
+    before = d.status()
+    kind, reply = d.command("mode", {"mode": "fly"})
+    assert kind == "err" and "unknown mode 'fly'" in reply["error"]
+    kind, reply = d.command("gait", {"speed_mps": 7})
+    assert kind == "err" and "out of the limits" in reply["error"]
+    kind, reply = d.command("gait", "{not json")
+    assert kind == "err" and "bad JSON" in reply["error"]
+    after = d.status()
+    assert after["state"] == "standing" and after["gait"] == before["gait"]
+    assert after["transitions"] == before["transitions"]
+
+    # walk: the estimated body position grows in telemetry
+    x0 = d.latest("body")["estimated"]["x"]
+    kind, reply = d.command("mode", {"mode": "walk"})
+    assert kind == "ok" and reply["ok"] and reply["state"] == "walking"
+    assert wait_for(lambda: d.latest("body")["estimated"]["x"] > x0 + 0.08, 8.0), (
+        d.latest("body"),
+        d.log(),
+    )
+    assert d.latest("gait")["state"] == "walking"
+
+    # SIGTERM: stop, sit, disable; exit 0; STOPPING; a complete MCAP file
+    code, out = d.stop()
+    assert code == 0, f"{out}\n{d.log()}"
+    assert "stopped (SIGTERM)" in out
+    lines = sd.drain()
+    assert "READY=1" in lines and "STOPPING=1" in lines
+    assert lines.index("READY=1") < lines.index("STOPPING=1")
+    files = sorted(d.dir.glob("*.mcap"))
+    assert len(files) == 1 and str(files[0].name) in out
+    with open(files[0], "rb") as fh:
+        summary = make_reader(fh).get_summary()
+    counts = summary.statistics.channel_message_counts
+    topics = {ch.topic: counts.get(cid, 0) for cid, ch in summary.channels.items()}
+    for stream in STREAMS:
+        assert topics.get(f"/titan/{stream}", 0) > 0, topics
+    assert topics["/titan/tf"] > 0 and topics["/titan/log"] > 0
+    assert topics["/titan/joints"] == topics["/titan/tf"]  # one tick, one sample each
+
+
+# --------------------------------------------------------------------------- SIGKILL
+
+
+@pytest.mark.timeout(60)
+def test_sigkill_loses_at_most_the_last_second(daemons, tmp_path):
+    from mcap.reader import make_reader
+
+    d = daemons()
+    st = d.wait_state("walking", 30)
+    sim_pid = st["sim_pid"]
+    assert sim_pid and alive(sim_pid)
+    time.sleep(2.5)
+    killed_ns = time.time_ns()
+    d.proc.kill()
+    d.proc.wait(10)
+    # the simulator child dies with the daemon
+    assert wait_for(lambda: not alive(sim_pid), 5.0)
+    src = sorted(d.dir.glob("*.mcap"))[-1]
+    out = tmp_path / "recovered.mcap"
+    r = subprocess.run(
+        [sys.executable, "-m", "titan_daemon.cli", "log", "recover", str(src), "-o", str(out)],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert r.returncode == 0, r.stderr
+    times = []
+    with open(out, "rb") as fh:
+        for _, _ch, msg in make_reader(fh).iter_messages(topics=["/titan/joints"]):
+            times.append(msg.log_time)
+    assert times
+    lost_s = (killed_ns - max(times)) / 1e9
+    assert lost_s <= 1.1, f"lost the last {lost_s:.2f} s"  # recorder.flush_s = 1 s
+    # and nothing in between: one sample per tick at 500 Hz
+    span = (max(times) - min(times)) / 1e9
+    assert len(times) >= 0.95 * 500 * span
+
+
+# --------------------------------------------------------------------------- faults
+
+
+@pytest.mark.timeout(60)
+@pytest.mark.parametrize(
+    ("spec", "reason"),
+    [
+        ("fl_knee:silent=true@3.5", f"joint fl_knee: no reply for {MAX_MISSED} consecutive cycles"),
+        ("attitude:frozen=true@3.5", "sensor attitude stale (frozen)"),
+        ("can1:bus_off=0.3@3.5", "bus-off on can1"),
+    ],
+    ids=["joint-silent", "frozen-sensor", "bus-off"],
+)
+def test_simulator_faults_damp_with_the_reason_and_telemetry_goes_on(daemons, spec, reason):
+    d = daemons("--set", "service.walk_on_start=false", "--sim-fault", spec)
+    d.wait_state("standing", 30)
+    st = d.wait_state("damping", 15)
+    assert st["reason"] == reason, st
+    assert reason in st["faults"]
+    t_fault = time.monotonic()
+    time.sleep(1.0)
+    # telemetry still flows, and says why
+    for stream in STREAMS:
+        assert d.count_since(stream, t_fault) >= 0.9 * RATE_HZ * 0.9, stream
+    assert d.latest("gait")["state"] == "damping"
+    assert reason in d.latest("diagnostics")["faults"]
+    # damping holds: kp = 0 to every joint
+    assert all(k == 0 for k in d.latest("joints")["kp"])
+    # only a reset leaves damping; a stand is refused
+    kind, reply = d.command("mode", {"mode": "stand"})
+    assert kind == "err" and "reset" in reply["error"]
+    code, out = d.stop()
+    assert code == 0, d.log()
+    assert reason in out
+
+
+@pytest.mark.timeout(90)
+@pytest.mark.parametrize("timeout_s, gives_up", [(0.5, True), (30.0, False)])
+def test_stand_on_start_gives_up_after_its_timeout_when_a_joint_never_answers(
+    tmp_path, timeout_s, gives_up
+):
+    r = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "titan_daemon.cli",
+            "run",
+            "--sim",
+            "--duration",
+            "2",
+            "--json",
+            "--sim-fault",
+            "fl_knee:silent=true",
+            "--set",
+            f"service.stand_on_start_timeout_s={timeout_s}",
+            "--set",
+            f'zenoh.listen=["tcp/127.0.0.1:{free_port()}"]',
+            "--set",
+            f"recorder.dir={tmp_path}",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=80,
+    )
+    assert r.returncode == 0, r.stderr
+    summary = json.loads(r.stdout.splitlines()[-1])
+    assert summary["state"] == "disabled" and summary["walks"] == 0
+    said = "stand_on_start: not standing up: joints fl_knee do not answer" in r.stderr
+    assert said is gives_up, r.stderr

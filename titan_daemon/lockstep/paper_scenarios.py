@@ -1,0 +1,419 @@
+"""The scenarios of the paper's experiments (Sec. 4): attitude feedback in closed loop.
+
+Run through ``titan-daemon scenario NAME`` (titan_daemon/lockstep/scenario.py dispatches here) in
+lockstep sim time through the whole CAN path against the MuJoCo plant, with the
+feedback of ``control.feedback`` (``--feedback none|a|b|c|d|bc``).
+
+* ``generalized-trot`` (Fig. 20, 21): the generalized trot with duty factor 0.65 and
+  cycle 3 s on flat ground (:data:`GENERALIZED_TROT`), the figures of ``flat-trot``.
+* ``step`` (Fig. 23, 24): duty factor 0.5, cycle 10 s, 0.02 m/s over an unknown leaning
+  step under a right leg (``sim.terrain = step``; its height, position and lean are the
+  ``sim.step_*`` keys) (:data:`STEP_TROT`).
+* ``push`` (Fig. 15-19): standing on one diagonal pair with the other pair lifted, the
+  robot is tilted about the support diagonal and released (or pushed), and phi1's peak
+  and settling time are reported per feedback method (:func:`run_push`).
+
+Scenario settings are applied on top of the given config only where the scenario
+defines them (the tuples below); ``--set`` overrides of those keys are kept when they
+differ from the config defaults, so a test can run a scenario at another setting.
+
+What does not hold, and why (measured at the defaults; tests/closed_loop/test_scenario_paper.py
+keeps strict xfails)
+------------------------------------------------------------------------------------------
+* push from 8 deg: no method settles (bc: peak 9.3 deg, final -4.3 deg, 141 ticks of
+  swing contact; b: peak 12.3 deg; none: rests on a lifted leg at 14 deg). 8 deg is about
+  1.5 deg beyond the tilt the soles hold (6.5 deg) and 5 deg below the one at which a
+  lifted sole (0.347 m from the diagonal, 0.08 m up) lands. (b) is non-minimum-phase:
+  shifting the body back over the support line needs an acceleration towards it whose
+  reaction first tips the robot further; moved as a position its phi1 response has the
+  unstable pole 5.0/s and the zero 6.27/s (attitude.position_input_pole_zero), and the
+  best LQR over a grid of weights lets phi1 first grow 3.7 times the initial tilt at
+  660 N per degree (limit 100 N): the 1.5 deg excess becomes more than the 5 deg margin.
+  (c) acts through the swing legs' reaction torque, which needs the falling side's sole
+  lowered (up to 0.069 m x sin 30 deg = 3.5 cm), and at 8 deg that sole is 3 cm above
+  the ground. Tried without success: Bryson weights (phi1 20 deg, x 0.01-0.02 m, force
+  limit 1000 N: bc then peaks at the initial 8 deg and creeps back to 0.5 deg, still
+  with the lowered sole on the ground), the regulators fed only the tilt beyond a dead
+  zone of 0.5-3 deg (towards the edge balance as the set point), a 6-state design of (b)
+  that includes the legs' PD tracking of the body (28 rad/s, damping 0.14, from
+  control.kp/kd through the support legs' Jacobians) with the body offset measured by
+  forward kinematics (peak 14.4 deg). Not the cause: the sensed tilt and rate lag the plant by
+  4 ms (3 deg of phase at 14 rad/s), rate noise 0.8 deg/s rms; moving the model's pivot
+  to the sole edge (35 mm) changes the pole by under 1 %.
+* step: bc halves neither the tilt (13.5 deg, 0.61 of none's 22.3) nor avoids swing
+  contact (24, none 11): 15 of them while (c) lowers that very sole, for the reason
+  above. Capping the lowering at the swing sole's tilt-corrected clearance (planned
+  height - n sin(phi1) - attitude.swing_min_height_m) or gating (c) on it removes half of
+  (c)'s reaction and the body tilts more (139 and 167 contacts, phi1_rms 8.2 and 8.1
+  deg). With Bryson weights phi1 20 deg, x 0.02 m the tilt halves (9.3 deg, 0.42) but
+  contacts rise to 73 (the generalized trot improves too: phi1_rms 3.45 deg from 4.65);
+  the default weights are kept (paper fig13's designs use them).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import dataclasses
+import math
+import sys
+import time
+from typing import Any
+
+import numpy as np
+
+from titan_daemon.config import LEGS, Config
+from titan_daemon.control.attitude import FEEDBACK_METHODS, make_feedback
+from titan_daemon.control.gait import PAIRS
+from titan_daemon.control.support import support_line
+from titan_daemon.control.swing import smoothstep5, smoothstep5_d
+from titan_daemon.control.trot import Plan, TrotController, posture_blend
+
+__all__ = [
+    "GENERALIZED_TROT",
+    "PUSH",
+    "PUSH_METHODS",
+    "SCENARIO_RUNNERS",
+    "STEP_TROT",
+    "TwoLegStand",
+    "run_generalized_trot",
+    "run_push",
+    "run_push_one",
+    "run_step",
+    "settling_time",
+    "tilt_plant",
+    "with_scenario",
+]
+
+PUSH_METHODS = FEEDBACK_METHODS
+"""The methods the push scenario compares (one run each)."""
+
+_LIFT_S = 1.0  # the swing pair is lifted over this long
+_SETTLE_S = 1.0  # then held in two-leg support before the disturbance
+_SETTLE_BAND_DEG = 0.2  # settling: |phi1 - rest| within max(2 % of the peak, this)
+
+
+class TwoLegStand(TrotController):
+    """The controller standing still on one diagonal pair (the other pair lifted), for
+    the push scenario: after :meth:`lift` its plan is a two-leg support phase ("walk"
+    mode, the support diagonal set) that never ends, so the feedback acts as in a trot's
+    two-leg phase. The swing pair rises by ``lift_m`` and stretches outward by
+    ``gait.stretch_m`` (the model pose of control/attitude.py) with a quintic smoothstep
+    over ``duration_s``; the body stays at the stand pose (its centre of mass stays on
+    the diagonal: the lifted legs are point-symmetric about the body centre)."""
+
+    _lift: tuple[float, float, float, tuple[str, str]] | None = None
+
+    def lift(self, t: float, support: tuple[str, str], lift_m: float, duration_s: float):
+        """From time t, lift the legs not in ``support`` (a diagonal pair)."""
+        if tuple(support) not in PAIRS:
+            raise ValueError(f"support must be one of {PAIRS}, got {support!r}")
+        self._lift = (float(t), float(lift_m), float(duration_s), tuple(support))
+
+    def _plan(self, t: float):  # the trot's plan, replaced by the two-leg stand
+        if self._lift is None or t < self._lift[0] or self._walk is not None:
+            return super()._plan(t)
+        t0, lift_m, dur, support = self._lift
+        s = (t - t0) / dur
+        h, hd = smoothstep5(s), smoothstep5_d(s) / dur
+        feet = self._stand_feet.copy()
+        feet_v = np.zeros((4, 3))
+        heights = np.zeros(4)
+        stretch = self.cfg.gait.stretch_m
+        sup = tuple(leg in support for leg in LEGS)
+        for i, leg in enumerate(LEGS):
+            if sup[i]:
+                continue
+            sy = 1.0 if leg in ("fl", "rl") else -1.0
+            feet[i, 1] += sy * stretch * h
+            feet[i, 2] += lift_m * h
+            feet_v[i, 1] = sy * stretch * hd
+            feet_v[i, 2] = lift_m * hd
+            heights[i] = feet[i, 2]
+        i, j = (LEGS.index(leg) for leg in support)
+        theta, d = support_line(feet[i, :2], feet[j, :2])
+        body = self._stand_body
+        com = body + self.stand_offset
+        zero = np.zeros(3)
+        plan = Plan(
+            t,
+            "walk",
+            body,
+            zero,
+            zero,
+            com[:2].copy(),
+            (theta, d, support),
+            feet,
+            feet_v,
+            sup,
+            tuple(None if sup[k] else 0.5 for k in range(4)),
+            heights,
+            None,
+            com,
+            zero,
+            zero,
+        )
+        return plan, None
+
+
+def tilt_plant(plant: Any, support: tuple[str, str], phi1_rad: float) -> None:
+    """Turn the whole robot rigidly by phi1 about the line through the two support soles
+    (positive: phi1's sense), put it down on its lowest sole point, at rest: Fig. 13's
+    and tests/integration/test_sim_sole.py's release from an initial tilt."""
+    m, d = plant.model, plant.data
+    a = d.site_xpos[m.site(f"{support[0]}_sole").id].copy()
+    b = d.site_xpos[m.site(f"{support[1]}_sole").id].copy()
+    theta, _ = support_line(a, b)
+    e = np.array([-math.sin(theta), math.cos(theta), 0.0])  # phi1's axis
+    plant.tilt_rigidly(0.5 * (a + b), e, phi1_rad)
+
+
+def settling_time(t: np.ndarray, phi: np.ndarray, rest: float, band: float) -> float:
+    """The last time (from t[0]) |phi - rest| is outside band; inf if at the end."""
+    out = np.nonzero(np.abs(phi - rest) > band)[0]
+    if out.size == 0:
+        return 0.0
+    if out[-1] == len(t) - 1:
+        return math.inf
+    return float(t[out[-1] + 1] - t[0])
+
+
+async def run_push_one(
+    cfg: Config,
+    *,
+    tilt_deg: float,
+    push_n: float = 0.0,
+    push_s: float = 0.1,
+    observe_s: float = 3.0,
+    lift_m: float | None = None,
+    support: tuple[str, str] = PAIRS[1],
+    name: str = "push",
+    trace: bool = False,
+) -> dict[str, Any]:
+    """One release (tilt_deg about the support diagonal) or push (push_n along the
+    diagonal's normal for push_s) in two-leg support with the config's feedback."""
+    from titan_daemon.lockstep.scenario import LockstepRig, _targets_array, phi1_of_truth
+
+    t_wall = time.perf_counter()
+    fb = make_feedback(cfg)
+    ctl = TwoLegStand(cfg, feedback=fb)
+    lift = cfg.gait.lift_height_m if lift_m is None else lift_m
+    ts, phis, diag = [], [], []
+    contacts = 0
+    fell = False
+    async with LockstepRig(cfg) as rig:
+        state, q0, stand_q = await rig.start(ctl)
+        t_up = rig.now()
+        stand_up_s = cfg.control.stand_up_s
+        t_lift = t_up + stand_up_s + 0.5
+        t_dist = t_lift + _LIFT_S + _SETTLE_S
+        t_end = t_dist + observe_s
+        ctl.lift(t_lift, support, lift, _LIFT_S)
+        done = False
+        swing_idx = [k for k, leg in enumerate(LEGS) if leg not in support]
+        while True:
+            t = rig.now()
+            targets, plan, _ = ctl.step(state, t)
+            if t < t_up + stand_up_s:
+                q, qd = posture_blend(q0, stand_q, stand_up_s, t - t_up)
+                targets = dataclasses.replace(targets, q_rad=q, qd_radps=qd)
+            if not done and t >= t_dist:
+                done = True
+                if tilt_deg:
+                    tilt_plant(rig.sim.plant, support, math.radians(tilt_deg))
+                if push_n:
+                    th, _, _ = plan.support_diagonal
+                    f = push_n * np.array([math.cos(th), math.sin(th), 0.0])
+                    rig.sim.push(f, push_s)
+            res = await rig.tick(_targets_array(targets))
+            state = rig.robot_state(res)
+            truth = rig.sim.truth(forces=False)
+            if t >= t_lift + _LIFT_S:
+                ts.append(t)
+                phis.append(phi1_of_truth(truth, support)[0])
+                if trace:
+                    diag.append(fb.diagnostics() if hasattr(fb, "diagnostics") else {})
+                if any(bool(truth.foot_contact[k]) for k in swing_idx):
+                    contacts += 1
+            roll, pitch = (float(v) for v in truth.body_rpy_rad[:2])
+            if truth.body_pos_m[2] < 0.5 * cfg.robot.body_height_m or max(
+                abs(roll), abs(pitch)
+            ) > math.radians(45):
+                fell = True
+                break
+            if t >= t_end:
+                break
+    t_arr = np.asarray(ts)
+    phi = np.degrees(np.asarray(phis))
+    before = phi[t_arr < t_dist]
+    rest = float(np.mean(before[-100:])) if before.size else 0.0
+    after_t, after = t_arr[t_arr >= t_dist], phi[t_arr >= t_dist]
+    peak = float(np.max(np.abs(after - rest))) if after.size else 0.0
+    band = max(0.02 * peak, _SETTLE_BAND_DEG)
+    # fell onto a swing leg: the lifted sole touched the ground after the disturbance
+    landed = any(abs(p - rest) > 8.0 for p in after[-50:].tolist()) if after.size else False
+    settle = settling_time(after_t, after, rest, band) if after.size else math.inf
+    out: dict[str, Any] = {
+        "scenario": name,
+        "feedback": cfg.control.feedback,
+        "tilt_deg": tilt_deg,
+        "push_n": push_n,
+        "lift_height_m": lift,
+        "phi1_rest_deg": rest,
+        "phi1_peak_deg": peak,
+        "phi1_final_deg": float(after[-1]) if after.size else None,
+        "settling_band_deg": band,
+        "settling_time_s": settle if math.isfinite(settle) else None,
+        "recovered": bool(math.isfinite(settle) and not fell and not landed),
+        "swing_contact_ticks": contacts,
+        "fell": fell,
+        "wall_time_s": time.perf_counter() - t_wall,
+    }
+    if trace:
+        out["trace"] = {"t": t_arr.tolist(), "phi1_deg": phi.tolist(), "diag": diag}
+    return out
+
+
+def with_scenario(cfg: Config, settings: dict[str, dict[str, Any]]) -> Config:
+    """cfg with the scenario's settings {section: {key: value}}, each applied only where
+    cfg still has the config default (an explicit ``--set`` of another value wins)."""
+    default = Config()
+    for section, keys in settings.items():
+        cur, ref = getattr(cfg, section), getattr(default, section)
+        changes = {k: v for k, v in keys.items() if getattr(cur, k) == getattr(ref, k)}
+        if changes:
+            cfg = dataclasses.replace(cfg, **{section: dataclasses.replace(cur, **changes)})
+    return cfg
+
+
+GENERALIZED_TROT = {
+    "gait": {"duty_factor": 0.65, "cycle_s": 3.0, "speed_mps": 0.07, "lift_height_m": 0.08},
+}
+"""Fig. 20, 21: duty factor 0.65, cycle 3 s. The paper's printed 0.65 m/s cannot be
+walked in a 3 s cycle; 0.07 m/s gives a 0.21 m stride (the flat-trot's is 0.2 m). The
+lift is 0.08 m so that the swing soles pass attitude.swing_min_height_m (0.05 m) and
+the swing-leg methods (c), (d) act (with the default 0.05 m they never would)."""
+GENERALIZED_TROT_S = 12.0  # four cycles
+
+STEP_TROT = {
+    "gait": {
+        "duty_factor": 0.5,
+        "cycle_s": 10.0,
+        "speed_mps": 0.02,
+        "lift_height_m": 0.08,
+        "sway": "none",
+    },
+    "sim": {"terrain": "step"},
+}
+"""Fig. 23, 24: duty factor 0.5, cycle 10 s, 0.02 m/s onto a leaning step under the right
+feet; the step is the sim.step_* keys (height 0.03 m, near edge 0.25 m ahead, lean 5 deg,
+centred under the right feet); lift 0.08 m as for the generalized trot."""
+STEP_TROT_S = 20.0  # two cycles: the right front foot lands on the step in the first
+
+PUSH = {"gait": {"lift_height_m": 0.08}}
+PUSH_TILT_DEG = 8.0  # beyond what the soles recover by themselves (about 6.5 deg here)
+PUSH_SMALL_TILT_DEG = 4.0  # within it
+PUSH_OBSERVE_S = 3.0
+
+
+def _walk(
+    cfg: Config, settings, walk_s: float, name: str, progress: bool, observer_for: Any = None
+) -> dict[str, Any]:
+    from titan_daemon.lockstep.scenario import run_walk
+
+    c = with_scenario(cfg, settings)
+    observer = None if observer_for is None else observer_for("", c, name)
+    out = asyncio.run(run_walk(c, walk_s=walk_s, name=name, progress=progress, observer=observer))
+    g = c.gait
+    out.update(
+        duty_factor=g.duty_factor,
+        cycle_s=g.cycle_s,
+        lift_height_m=g.lift_height_m,
+    )
+    if c.sim.terrain == "step":
+        s = c.sim
+        out["step"] = {
+            "height_m": s.step_height_m,
+            "x_m": s.step_x_m,
+            "y_m": s.step_y_m,
+            "lean_deg": s.step_lean_deg,
+            "length_m": s.step_length_m,
+            "width_m": s.step_width_m,
+        }
+    return out
+
+
+def run_generalized_trot(
+    cfg: Config,
+    duration_s: float | None = None,
+    progress: bool = False,
+    observer_for: Any = None,
+) -> dict[str, Any]:
+    """Fig. 20, 21 (:data:`GENERALIZED_TROT`): flat-trot's figures. ``observer_for``: as
+    :func:`titan_daemon.lockstep.scenario.run_scenario`'s (one run, label "")."""
+    walk = GENERALIZED_TROT_S if duration_s is None else duration_s
+    return _walk(cfg, GENERALIZED_TROT, walk, "generalized-trot", progress, observer_for)
+
+
+def run_step(
+    cfg: Config, duration_s: float | None = None, progress: bool = False, observer_for: Any = None
+) -> dict:
+    """Fig. 23, 24 (:data:`STEP_TROT`): flat-trot's figures over the unknown step."""
+    walk = STEP_TROT_S if duration_s is None else duration_s
+    return _walk(cfg, STEP_TROT, walk, "step", progress, observer_for)
+
+
+def run_push(
+    cfg: Config,
+    duration_s: float | None = None,
+    progress: bool = False,
+    methods: tuple[str, ...] = PUSH_METHODS,
+    tilt_deg: float = PUSH_TILT_DEG,
+    small_tilt_deg: float = PUSH_SMALL_TILT_DEG,
+) -> dict[str, Any]:
+    """Fig. 15-19: release from ``tilt_deg`` about the support diagonal (fr-rl, fl and rr
+    lifted) with each feedback method, and without feedback from ``small_tilt_deg``
+    too; duration_s is the observation time after the release (default 3 s). JSON: the
+    runs, the self-recovery of the uncontrolled robot, and the methods ranked by
+    settling time (unrecovered last, by their final tilt)."""
+    c0 = with_scenario(cfg, PUSH)
+    obs = PUSH_OBSERVE_S if duration_s is None else duration_s
+    runs = []
+    for m in methods:
+        c = dataclasses.replace(c0, control=dataclasses.replace(c0.control, feedback=m))
+        _print(f"push: feedback {m}, tilt {tilt_deg} deg", progress)
+        runs.append(asyncio.run(run_push_one(c, tilt_deg=tilt_deg, observe_s=obs)))
+    none = dataclasses.replace(c0, control=dataclasses.replace(c0.control, feedback="none"))
+    _print(f"push: feedback none, tilt {small_tilt_deg} deg", progress)
+    small = asyncio.run(run_push_one(none, tilt_deg=small_tilt_deg, observe_s=obs))
+
+    def key(r: dict[str, Any]) -> tuple[float, float]:
+        st = r["settling_time_s"]
+        if r["recovered"] and st is not None:
+            return (0.0, st)
+        return (1.0, abs(r["phi1_final_deg"] or 0.0) + (1e3 if r["fell"] else 0.0))
+
+    ranking = [r["feedback"] for r in sorted(runs, key=key)]
+    return {
+        "scenario": "push",
+        "feedback": "all",
+        "tilt_deg": tilt_deg,
+        "lift_height_m": c0.gait.lift_height_m,
+        "runs": runs,
+        "self_recovery": {
+            "small": small,
+            "large": next((r for r in runs if r["feedback"] == "none"), None),
+        },
+        "ranking": ranking,
+    }
+
+
+SCENARIO_RUNNERS = {
+    "generalized-trot": run_generalized_trot,
+    "step": run_step,
+    "push": run_push,
+}
+
+
+def _print(msg: str, progress: bool) -> None:
+    if progress:
+        print(msg, file=sys.stderr, flush=True)

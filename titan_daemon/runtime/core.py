@@ -1,0 +1,863 @@
+"""The service's per-tick logic, without I/O: state machine, controller, safety, payloads.
+
+:class:`ControlCore` is what the control loop of :mod:`titan_daemon.service.app` calls every
+tick, in this order::
+
+    targets = core.command(t)        # (12, 5) rows (q, qd, kp, kd, tau_ff), config order
+    ... JointBus.cycle(targets) ...  # the I/O, done by the service
+    core.observe(t, states, missing, sensors, bus_off)   # measurements -> safety checks
+    payloads = core.payloads(t)      # joints, attitude, body, gait telemetry
+
+and between ticks :meth:`ControlCore.handle_command` for operator commands. It reads no
+clock (the caller passes ``t``, monotonic seconds) and does no I/O, so it is tested with
+synthetic measurements. The enable / disable special-frame sequences are the service's:
+it asks :attr:`ControlCore.need_enable` / :attr:`ControlCore.need_disable`.
+
+States and what is commanded (see :mod:`titan_daemon.runtime.statemachine`):
+
+* disabled, enabling, damping: the damping command (kp = 0, kd = ``control.damping_kd``)
+  to every joint. In rest mode the actuators ignore it but still answer, so positions are
+  read in every state; in motor mode (damping) it is the safe command.
+* standing_up: from the soles measured at enable to the nominal stance, a quintic in
+  Cartesian foot space over ``control.stand_up_s`` (the soles stay where they are in xy
+  and the body rises), joint targets by IK, the gravity feed-forward (J^T of the weight
+  on four feet, corrected to end at the controller's standing feed-forward) ramped in.
+* standing, walking, stopping: :meth:`TrotController.step`; a walk starts on entering
+  walking with the current gait parameters; stopping asks the controller to stop at the
+  next four-leg support and becomes standing when the body is at rest.
+* sitting_down: the reverse quintic to the soles at ``control.sit_height_m`` below the
+  body over ``control.sit_down_s``, feed-forward ramped out; then disabled (the service
+  sends exit-motor-mode).
+
+Safety (while the motors are powered and the joints commanded, i.e. standing_up through
+sitting_down): a joint missing ``control.max_missed_replies`` consecutive replies, a stale
+sensor (too old, frozen sequence counter, status bits), ``|roll|`` or ``|pitch|`` over
+``control.tilt_limit_deg``, a measured joint angle beyond its limit by more than
+``control.joint_limit_margin_rad``, and a bus-off on any channel each cause a fault:
+damping with the reason, until ``mode reset``.
+
+Gait commands (``gait``) change the parameters of the NEXT walk start (speed, duty factor,
+cycle, attitude feedback); while walking they are stored and reported as pending (the
+controller has no way yet to change a walk at a cycle boundary). A gait that cannot be
+planned is refused. A walk is planned (~15 ms) on a copy of the standing controller; the
+service does that in a worker thread and swaps the copy in between ticks, so the control
+loop never stalls on it (``plan_walks_inline=False``).
+"""
+
+from __future__ import annotations
+
+import copy
+import logging
+import math
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+
+from titan_daemon.config import JOINTS_PER_LEG, LEGS, Config
+from titan_daemon.control.sway import G
+from titan_daemon.control.trot import Plan, RobotState, TrotController, quintic
+from titan_daemon.runtime.statemachine import ACTIVE, State, StateMachine
+from titan_daemon.runtime.streams import SCHEMA_VERSION
+
+__all__ = [
+    "COMMANDED",
+    "DIAGNOSTIC_JOINT_KEYS",
+    "ControlCore",
+    "attitude_payload",
+    "body_payload",
+    "check_gait",
+    "diagnostics_payload",
+    "feedback_factory",
+    "gait_payload",
+    "joints_payload",
+    "leg_odometry",
+    "phi1_about_diagonal",
+    "plan_walk",
+    "rotation_rpy",
+    "telemetry_head",
+]
+
+log = logging.getLogger("titan_daemon.control")
+
+COMMANDED = frozenset(
+    {
+        State.STANDING_UP,
+        State.STANDING,
+        State.WALKING,
+        State.STOPPING,
+        State.SITTING_DOWN,
+    }
+)
+"""States in which the joints hold the robot: the safety checks apply."""
+
+_DAMPING_STATES = frozenset({State.DISABLED, State.ENABLING, State.DAMPING})
+_WALK_STATES = frozenset({State.STANDING, State.WALKING, State.STOPPING})
+_GAIT_KEYS = ("speed_mps", "duty_factor", "cycle_s")
+
+
+def rotation_rpy(roll: float, pitch: float, yaw: float) -> np.ndarray:
+    """R = Rz(yaw) Ry(pitch) Rx(roll): body frame -> world frame."""
+    cr, sr = math.cos(roll), math.sin(roll)
+    cp, sp = math.cos(pitch), math.sin(pitch)
+    cy, sy = math.cos(yaw), math.sin(yaw)
+    return np.array(
+        [
+            [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
+            [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
+            [-sp, cp * sr, cp * cr],
+        ]
+    )
+
+
+def feedback_factory() -> Any:
+    """``make_feedback(cfg, method)`` of the attitude controller, or None when it is not
+    there."""
+    try:
+        from titan_daemon.control.attitude import make_feedback
+    except ImportError:
+        return None
+    return make_feedback
+
+
+def plan_walk(
+    ctl: TrotController, params: dict[str, Any], t_start: float
+) -> tuple[TrotController, dict[str, Any], float]:
+    """Plan a walk starting at ``t_start`` on ``ctl`` (a copy of the standing controller:
+    pure, so it may run in a worker thread; ~15 ms). Returns (ctl, params, first support
+    phase start). Raises ValueError for parameters that cannot be walked."""
+    make = feedback_factory()
+    if make is not None:
+        ctl.feedback = make(ctl.cfg, params["feedback"])
+    elif params["feedback"] != "none":
+        raise ValueError(f"attitude feedback {params['feedback']!r} is not available")
+    start = ctl.start_walk(
+        t_start,
+        speed_mps=params["speed_mps"],
+        duty_factor=params["duty_factor"],
+        cycle_s=params["cycle_s"],
+    )
+    return ctl, params, start
+
+
+def check_gait(cfg: Config, params: dict[str, Any], samples: int = 48) -> str | None:
+    """Why ``params`` cannot be walked, or None: a walk is planned on a scratch controller
+    and its feedforward targets over the first two cycles must be reachable within the
+    joint limits. Pure and slow (~25 ms; the first feedback design ~1.5 s): run it off
+    the loop."""
+    try:
+        ctl, _, start = plan_walk(TrotController(cfg), dict(params), 0.0)
+        horizon = start + 2.0 * params["cycle_s"]
+        for k in range(samples):
+            _, _, faults = ctl.step(None, horizon * (k + 0.5) / samples)
+            if faults:
+                return f"gait {params} cannot be walked: {faults[0]}"
+    except (ValueError, ArithmeticError) as e:
+        return f"gait {params} cannot be walked: {e}"
+    return None
+
+
+def _xyz(p: Any) -> dict[str, float]:
+    return {"x": float(p[0]), "y": float(p[1]), "z": float(p[2])}
+
+
+# ---------------------------------------------------------------------- payloads
+# One tick's telemetry payloads (titan_daemon.runtime.streams), from what the daemon's ControlCore
+# and the lockstep scenario (titan_daemon.lockstep.record) both have.
+
+
+def telemetry_head(t: float, seq: int) -> dict[str, Any]:
+    """The fields every payload starts with: time (s), per-tick counter, schema."""
+    return {"t": t, "seq": seq, "schema": SCHEMA_VERSION}
+
+
+def joints_payload(
+    head: dict[str, Any],
+    names: Sequence[str],
+    position: np.ndarray,
+    velocity: np.ndarray,
+    torque: np.ndarray,
+    targets: np.ndarray,
+    answered: np.ndarray,
+) -> dict[str, Any]:
+    """``joints``: measured (12,) arrays and the (12, 5) target rows (q, qd, kp, kd,
+    tau_ff), all in config order; ``answered`` (12,) bool: replied this tick."""
+    return {
+        **head,
+        "names": list(names),
+        "position_rad": position.tolist(),
+        "velocity_radps": velocity.tolist(),
+        "torque_nm": torque.tolist(),
+        "target_position_rad": targets[:, 0].tolist(),
+        "target_velocity_radps": targets[:, 1].tolist(),
+        "kp": targets[:, 2].tolist(),
+        "kd": targets[:, 3].tolist(),
+        "torque_ff_nm": targets[:, 4].tolist(),
+        "answered": answered.tolist(),
+    }
+
+
+def attitude_payload(
+    head: dict[str, Any],
+    roll: float,
+    pitch: float,
+    yaw: float,
+    roll_rate: float,
+    pitch_rate: float,
+    phi1: float,
+    phi1_rate: float,
+    stale: bool,
+) -> dict[str, Any]:
+    """``attitude``: sensor angles (rad) and gyro rates (rad/s), phi1 and its rate."""
+    return {
+        **head,
+        "roll_rad": roll,
+        "pitch_rad": pitch,
+        "yaw_rad": yaw,
+        "roll_rate_radps": roll_rate,
+        "pitch_rate_radps": pitch_rate,
+        "phi1_rad": phi1,
+        "phi1_rate_radps": phi1_rate,
+        "stale": stale,
+    }
+
+
+def phi1_about_diagonal(
+    plan: Plan | None, roll: float, pitch: float, roll_rate: float, pitch_rate: float
+) -> tuple[float, float] | None:
+    """The paper's phi1 and its rate: the body's inclination about the plan's support
+    diagonal in two-leg support (small angles), or None outside two-leg support."""
+    diag = plan.support_diagonal if plan is not None else None
+    if diag is None or sum(plan.support) != 2:
+        return None
+    theta = diag[0]
+    ux, uy = -math.sin(theta), math.cos(theta)
+    return roll * ux + pitch * uy, roll_rate * ux + pitch_rate * uy
+
+
+def leg_odometry(plan: Plan, feet_body: np.ndarray, R: np.ndarray) -> np.ndarray:
+    """The body position (world) that puts the measured soles (``feet_body``, (4, 3) FK in
+    the body frame, rotated by R = body -> world) on the plan's footholds of its support
+    legs (all four when the plan has none)."""
+    fw = feet_body @ R.T  # soles relative to the body centre, world axes
+    sup = np.array(plan.support, dtype=bool)
+    if not sup.any():
+        sup[:] = True
+    return (plan.feet_m[sup] - fw[sup]).mean(axis=0)
+
+
+def body_payload(
+    head: dict[str, Any], plan: Plan | None, estimated: np.ndarray, feet_body: np.ndarray
+) -> dict[str, Any]:
+    """``body``: planned and estimated body centre, the plan's ZMP and support diagonal
+    (without a plan: the estimate), and the measured soles in the body frame."""
+    if plan is not None:
+        planned = _xyz(plan.body_m)
+        zmp = {"x": float(plan.zmp_m[0]), "y": float(plan.zmp_m[1])}
+        diag = plan.support_diagonal
+        diagonal = (
+            None
+            if diag is None
+            else {"theta_rad": float(diag[0]), "d_m": float(diag[1]), "legs": list(diag[2])}
+        )
+    else:
+        planned = _xyz(estimated)
+        zmp = {"x": float(estimated[0]), "y": float(estimated[1])}
+        diagonal = None
+    fb = feet_body.tolist()
+    return {
+        **head,
+        "planned": planned,
+        "estimated": _xyz(estimated),
+        "zmp": zmp,
+        "support_diagonal": diagonal,
+        "feet": {leg: {"x": f[0], "y": f[1], "z": f[2]} for leg, f in zip(LEGS, fb, strict=True)},
+    }
+
+
+DIAGNOSTIC_JOINT_KEYS = (
+    "sent",
+    "answered",
+    "late",
+    "missing",
+    "consecutive_misses",
+    "max_consecutive_misses",
+    "clamped",
+    "limit_clamped",
+    "rejected_non_finite",
+    "motor_mode",
+)
+"""The per-joint counters of ``JointBus.diagnostics()`` that the diagnostics stream carries."""
+
+
+def diagnostics_payload(
+    head: dict[str, Any],
+    loop: dict[str, Any],
+    channels: dict[str, Any],
+    joints: dict[str, dict[str, Any]],
+    sensors: dict[str, Any],
+    queue_drops: dict[str, int],
+    faults: Sequence[str],
+) -> dict[str, Any]:
+    """``diagnostics``: loop timing, ``BusManager.diagnostics()["channels"]`` (without the
+    expected-id lists), ``JointBus.diagnostics()["joints"]`` (the
+    :data:`DIAGNOSTIC_JOINT_KEYS`), ``SensorReader.diagnostics()``, queue drops, faults."""
+    return {
+        **head,
+        "loop": loop,
+        "channels": {
+            name: {k: v for k, v in d.items() if k != "expected_ids"}
+            for name, d in channels.items()
+        },
+        "joints": {
+            name: {k: d[k] for k in DIAGNOSTIC_JOINT_KEYS if k in d} for name, d in joints.items()
+        },
+        "sensors": sensors,
+        "queue_drops": dict(queue_drops),
+        "faults": list(faults),
+    }
+
+
+def gait_payload(
+    head: dict[str, Any],
+    state: str,
+    plan: Plan | None,
+    gait: dict[str, Any],
+    sway: str,
+    powered: bool,
+) -> dict[str, Any]:
+    """``gait``: the service state, the gait phase of the plan, the walk's parameters
+    (``gait``: speed_mps, duty_factor, cycle_s, feedback); ``powered``: the joints hold
+    the robot (all four legs support when not walking)."""
+    gs = plan.gait if plan is not None else None
+    if gs is not None and gs.walking:
+        phase = 2 * gs.cycle + gs.half
+        phase_time = gs.half_time_s
+        support = list(gs.support_legs)
+        swing = list(gs.swing_legs)
+    else:
+        phase, phase_time = -1, 0.0
+        support = list(LEGS) if powered else []
+        swing = []
+    return {
+        **head,
+        "state": state,
+        "phase": phase,
+        "phase_time_s": phase_time,
+        "duty_factor": gait["duty_factor"],
+        "cycle_s": gait["cycle_s"],
+        "speed_mps": gait["speed_mps"],
+        "support_legs": support,
+        "swing_legs": swing,
+        "feedback": gait["feedback"],
+        "sway": sway,
+        "mode": plan.mode if plan is not None else "none",
+    }
+
+
+class ControlCore:
+    """State machine + TrotController + safety + telemetry payloads (see module doc)."""
+
+    def __init__(self, cfg: Config, *, plan_walks_inline: bool = True) -> None:
+        self.cfg = cfg
+        self.plan_walks_inline = plan_walks_inline
+        self.walk_request: tuple[int, dict] | None = None
+        self._walk_token = 0
+        c = cfg.control
+        self.sm = StateMachine()
+        self.ctl = TrotController(cfg)
+        self.kin = self.ctl.kin
+        self.names: tuple[str, ...] = tuple(j.name for j in cfg.joints)
+        index = {n: i for i, n in enumerate(self.names)}
+        # perm[m]: config index of the joint at LEGS-order position m (= 3 * leg + joint)
+        self.perm = np.array([index[f"{leg}_{j}"] for leg in LEGS for j in JOINTS_PER_LEG])
+        self.n = len(self.names)
+        self._identity = bool(np.array_equal(self.perm, np.arange(self.n)))
+        lo = np.array([j.lower_rad for j in cfg.joints])
+        hi = np.array([j.upper_rad for j in cfg.joints])
+        self.lower_cfg, self.upper_cfg = lo, hi
+        self.margin = c.joint_limit_margin_rad
+        self.tilt_limit_rad = math.radians(c.tilt_limit_deg)
+        self.max_missed = c.max_missed_replies
+        self.weight_n = cfg.robot.total_mass_kg * G
+        g = cfg.gait
+        self.gait: dict[str, Any] = {
+            "speed_mps": g.speed_mps,
+            "duty_factor": g.duty_factor,
+            "cycle_s": g.cycle_s,
+            "feedback": c.feedback,
+        }
+        self.walk_gait: dict[str, Any] = dict(self.gait)  # parameters of the current walk
+        self.sway = g.sway
+        damp = np.zeros((self.n, 5))
+        damp[:, 3] = c.damping_kd
+        self.damping = damp
+        self.damping.setflags(write=False)
+        # measurements (LEGS order (4, 3) unless named _cfg)
+        self.q = np.zeros((4, 3))
+        self.qd = np.zeros((4, 3))
+        self.tau = np.zeros((4, 3))
+        self.q_cfg = np.zeros(self.n)
+        self.qd_cfg = np.zeros(self.n)
+        self.tau_cfg = np.zeros(self.n)
+        self.known = np.zeros(self.n, dtype=bool)  # a reply was ever received
+        self.answered = np.zeros(self.n, dtype=bool)  # this tick
+        self.consecutive_misses = np.zeros(self.n, dtype=np.int64)
+        self.roll = self.pitch = self.yaw = 0.0
+        self.roll_rate = self.pitch_rate = 0.0
+        self.sensors_stale = True
+        self.robot_state: RobotState | None = None
+        # commands
+        self.targets = damp.copy()
+        self._targets_transitions = 0
+        self.plan: Plan | None = None
+        self.q_cmd: np.ndarray | None = None  # last commanded joint angles, LEGS order
+        self._posture: tuple | None = None  # (t0, feet0, feet1, T, ff0, ff1, corr, gains)
+        # estimation (odometry frame of the controller)
+        self.body_est = np.array([0.0, 0.0, cfg.robot.body_height_m])
+        self.feet_body = self.kin.nominal_feet()
+        self.yaw0: float | None = None
+        self.phi1 = self.phi1_rate = 0.0
+        self.max_abs_roll = self.max_abs_pitch = 0.0
+        self._phi1_sq = 0.0
+        self._phi1_n = 0
+        self.walk_x0: float | None = None  # estimated x when the first walk began
+        # bookkeeping
+        self._seen = 0  # transitions handled
+        self.need_enable = False
+        self.need_disable = False
+        self.shutting_down = False
+        self.ik_faults = 0
+        self.seq = 0
+        self.started_walks = 0
+
+    # ------------------------------------------------------------------ helpers
+
+    def _to_cfg(self, a: np.ndarray) -> np.ndarray:
+        out = np.empty(self.n)
+        out[self.perm] = np.asarray(a, dtype=float).reshape(12)
+        return out
+
+    def _rows(self, q, qd, kp, kd, tau) -> np.ndarray:
+        """(12, 5) rows in config order from (4, 3) LEGS-order arrays (or anything that
+        broadcasts to (4, 3)); a fresh array each tick (the caller keeps it)."""
+        buf = np.empty((5, 4, 3))  # one assignment per column, broadcasting scalars
+        buf[0], buf[1], buf[2], buf[3], buf[4] = q, qd, kp, kd, tau
+        cols = buf.reshape(5, 12).T  # (12, 5), the transpose of a row-major (5, 12)
+        if self._identity:
+            return cols
+        out = np.empty((self.n, 5))
+        out[self.perm] = cols
+        return out
+
+    @property
+    def state(self) -> State:
+        return self.sm.state
+
+    def enabled(self, t: float) -> None:
+        """Every joint answered enter-motor-mode: stand up from the measured pose."""
+        self.sm.enabled(t)
+        self._transitions(t)
+
+    def fault(self, t: float, reason: str) -> bool:
+        """A fault from outside the tick (a task died, ...): damping with the reason."""
+        changed = self.sm.fault(t, reason)
+        log.error("fault: %s%s", reason, "" if changed else f" (state {self.sm.state.value})")
+        self._transitions(t)
+        return changed
+
+    # ------------------------------------------------------------------ transitions
+
+    def _transitions(self, t: float) -> None:
+        """Entry actions of the transitions made since the last call (by the tick, the
+        command handler or a fault)."""
+        trs = self.sm.transitions
+        while self._seen < len(trs):
+            tr = trs[self._seen]
+            self._seen += 1
+            log.info("state %s -> %s: %s", tr.source.value, tr.target.value, tr.reason)
+            self._enter(t, tr.source, tr.target)
+
+    def _enter(self, t: float, source: State, target: State) -> None:
+        if target is State.ENABLING:
+            self.need_enable = True
+        elif target is State.STANDING_UP:
+            self.need_enable = False
+            self._start_stand_up(t)
+        elif target is State.WALKING and source is State.STANDING:
+            self._start_walk(t)
+        elif target is State.STOPPING:
+            if self.ctl.walking:
+                rest = self.ctl.request_stop(t)
+                log.info("stopping: at rest in four-leg support at t = %.3f s", rest)
+        elif target is State.SITTING_DOWN:
+            self._start_sit_down(t)
+        elif target is State.DISABLED:
+            self.need_enable = False
+            self._posture = None
+            if source is not State.DISABLED:
+                self.need_disable = True
+            self.ctl.reset_stand(self.body_est[:2].copy())
+        elif target is State.DAMPING:
+            self.need_enable = False
+            self._posture = None
+
+    def _start_walk(self, t: float) -> None:
+        """Entering walking: plan the walk (inline, or by the service off the loop)."""
+        self._walk_token += 1
+        self.walk_request = (self._walk_token, dict(self.gait))
+        if self.plan_walks_inline:
+            token, clone, params, t_start = self.take_walk_request(t)
+            try:
+                result: Any = plan_walk(clone, params, t_start)
+            except ValueError as e:
+                result = e
+            self.install_walk(token, result, t)
+
+    def take_walk_request(self, t_start: float) -> tuple[int, TrotController, dict, float]:
+        """The pending walk as (token, a copy of the standing controller, gait, start
+        time) for :func:`plan_walk`, which may run in another thread; then
+        :meth:`install_walk`. The live controller keeps standing meanwhile."""
+        assert self.walk_request is not None
+        token, params = self.walk_request
+        self.walk_request = None
+        return token, copy.deepcopy(self.ctl), params, t_start
+
+    def install_walk(self, token: int, result: Any, t: float) -> bool:
+        """Swap in the controller :func:`plan_walk` returned (on the loop, between ticks);
+        a failure (an exception as ``result``) stops. Ignored when the walk was
+        superseded (another request, a stop, a fault). True when installed."""
+        if token != self._walk_token or self.sm.state is not State.WALKING:
+            return False
+        if isinstance(result, BaseException):
+            log.error("walk could not start: %s", result)
+            self.sm.request(t, "stop")
+            self.sm.stopped(t)
+            self._transitions(t)
+            return False
+        ctl, params, start = result
+        self.ctl = ctl
+        self.walk_gait = params
+        self.started_walks += 1
+        if self.walk_x0 is None:
+            self.walk_x0 = float(self.body_est[0])
+        log.info(
+            "walk: %.3f m/s, duty factor %.2f, cycle %.2f s, feedback %s; first step at t = %.3f s",
+            params["speed_mps"],
+            params["duty_factor"],
+            params["cycle_s"],
+            params["feedback"],
+            start,
+        )
+        return True
+
+    def _stand_feet(self) -> np.ndarray:
+        return self.kin.nominal_feet()
+
+    def _weight_torques(self, q: np.ndarray) -> np.ndarray:
+        """J^T f for the robot's weight shared by four feet, at joint angles q."""
+        f = np.zeros((4, 3))
+        f[:, 2] = -self.weight_n / 4.0
+        return self.kin.joint_torques(q, f)
+
+    def _start_stand_up(self, t: float) -> None:
+        feet0 = self.kin.fk(self.q)
+        if self.yaw0 is None:
+            self.yaw0 = self.yaw
+        self.ctl.reset_stand(self.body_est[:2].copy())
+        feet1 = self._stand_feet()
+        # Feed-forward: the weight on four feet (J^T f along the way), plus a constant
+        # correction so that it ends at exactly the controller's standing feed-forward.
+        stand = self.ctl.step(None, t)[0]
+        corr = stand.tau_ff_nm - self._weight_torques(self.kin.ik(feet1).q_rad)
+        gains = (stand.kp.copy(), stand.kd.copy())  # the controller's, per joint
+        self._posture = (t, feet0, feet1, self.cfg.control.stand_up_s, 0.0, 1.0, corr, gains)
+
+    def _start_sit_down(self, t: float) -> None:
+        q = self.q_cmd if self.q_cmd is not None else self.q
+        feet0 = self.kin.fk(q)
+        feet1 = feet0.copy()
+        feet1[:, 2] = -self.cfg.control.sit_height_m
+        # starts at exactly the feed-forward commanded last (continuity)
+        last = self.targets[self.perm]
+        tau0 = last[:, 4].reshape(4, 3)
+        corr = tau0 - self._weight_torques(q)
+        gains = (last[:, 2].reshape(4, 3), last[:, 3].reshape(4, 3))
+        self._posture = (t, feet0, feet1, self.cfg.control.sit_down_s, 1.0, 0.0, corr, gains)
+
+    # ------------------------------------------------------------------ command
+
+    def command(self, t: float) -> np.ndarray:
+        """The targets of this tick, (12, 5) in config order (see module doc)."""
+        self._transitions(t)
+        s = self.sm.state
+        plan = None
+        if s in _DAMPING_STATES:
+            targets = self.damping
+            self.q_cmd = None
+        elif s is State.STANDING_UP or s is State.SITTING_DOWN:
+            targets, done = self._posture_targets(t)
+            plan = self.ctl.plan(t)
+            if done:
+                if s is State.STANDING_UP:
+                    self.sm.stood_up(t)
+                else:
+                    self.sm.sat_down(t)
+        else:  # standing, walking, stopping
+            jt, plan, faults = self.ctl.step(self.robot_state, t)
+            if faults:
+                self.ik_faults += 1
+                if self.ik_faults == 1 or self.ik_faults % 500 == 0:
+                    log.warning("IK (%d ticks so far): %s", self.ik_faults, "; ".join(faults))
+            self.q_cmd = jt.q_rad
+            targets = self._rows(jt.q_rad, jt.qd_radps, jt.kp, jt.kd, jt.tau_ff_nm)
+            if s is State.STOPPING and not self.ctl.walking:
+                self.sm.stopped(t)
+        self.plan = plan
+        self.targets = targets
+        self._transitions(t)
+        self._targets_transitions = len(self.sm.transitions)
+        return targets
+
+    @property
+    def targets_outdated(self) -> bool:
+        """The state changed since the last :meth:`command` (recompute before sending)."""
+        return len(self.sm.transitions) != self._targets_transitions
+
+    def _posture_targets(self, t: float) -> tuple[np.ndarray, bool]:
+        t0, f0, f1, T, ff0, ff1, corr, (kp, kd) = self._posture  # type: ignore[misc]
+        z = np.zeros((4, 3))
+        feet, feet_v, _ = quintic(f0, z, z, f1, z, z, T, t - t0)
+        ik = self.kin.ik(feet)
+        q = ik.q_rad
+        qd = self.kin.joint_velocities(q, feet_v)
+        s = min(max((t - t0) / T, 0.0), 1.0)
+        ff = ff0 + (ff1 - ff0) * (s * s * (3 - 2 * s))
+        tau = np.zeros((4, 3))
+        if ff > 0 and self.cfg.control.gravity_feedforward:
+            tau = ff * (self._weight_torques(q) + corr)
+        self.q_cmd = q
+        return self._rows(q, qd, kp, kd, tau), t - t0 >= T
+
+    # ------------------------------------------------------------------ observe
+
+    def observe(
+        self,
+        t: float,
+        states: Sequence[Any],
+        missing: Sequence[int],
+        sensors: Any,
+        bus_off: Sequence[str] = (),
+    ) -> list[str]:
+        """Take this tick's measurements and run the safety checks; returns the faults
+        found (each already applied: damping with the first as the reason).
+
+        ``states``: per joint (config order) the last known :class:`drivers.JointState`
+        or None; ``missing``: joints that did not answer this tick; ``sensors``: a
+        :class:`drivers.SensorSnapshot`; ``bus_off``: channels that went bus-off since
+        the last tick."""
+        n = self.n
+        q, qd, tau, known = self.q_cfg, self.qd_cfg, self.tau_cfg, self.known
+        for i in range(n):
+            st = states[i]
+            if st is not None:
+                q[i], qd[i], tau[i] = st[0], st[1], st[2]
+                known[i] = True
+        ans = self.answered
+        ans[:] = True
+        cm = self.consecutive_misses
+        for i in missing:
+            ans[i] = False
+        cm[ans] = 0
+        cm[~ans] += 1
+        p = self.perm
+        self.q = q[p].reshape(4, 3)
+        self.qd = qd[p].reshape(4, 3)
+        self.tau = tau[p].reshape(4, 3)
+        att = sensors.attitude.sample
+        rr, pr = sensors.roll_rate.sample, sensors.pitch_rate.sample
+        if att is not None:
+            self.roll, self.pitch, self.yaw = att.roll_rad, att.pitch_rad, att.yaw_rad
+        if rr is not None:
+            self.roll_rate = rr.rate_radps
+        if pr is not None:
+            self.pitch_rate = pr.rate_radps
+        self.sensors_stale = bool(sensors.stale)
+        self.robot_state = RobotState(
+            self.q,
+            self.qd,
+            self.tau,
+            roll_rad=self.roll,
+            pitch_rad=self.pitch,
+            yaw_rad=self.yaw,
+            roll_rate_radps=self.roll_rate,
+            pitch_rate_radps=self.pitch_rate,
+            attitude_valid=not self.sensors_stale,
+        )
+        self._estimate()
+        faults = self._check(sensors, bus_off) if self.sm.state in COMMANDED else []
+        for reason in faults:
+            if self.sm.fault(t, reason):
+                log.error("fault: %s", reason)
+            else:
+                log.error("fault (also): %s", reason)
+        if faults:
+            self._transitions(t)
+        return faults
+
+    def _check(self, sensors: Any, bus_off: Sequence[str]) -> list[str]:
+        out = []
+        cm = self.consecutive_misses
+        if int(cm.max()) >= self.max_missed:
+            for i in np.flatnonzero(cm >= self.max_missed):
+                out.append(f"joint {self.names[i]}: no reply for {int(cm[i])} consecutive cycles")
+        for ch in bus_off:
+            out.append(f"bus-off on {ch}")
+        if sensors.stale:
+            for rd in (sensors.attitude, sensors.roll_rate, sensors.pitch_rate):
+                if rd.stale:
+                    out.append(f"sensor {rd.name} stale ({', '.join(rd.reasons)})")
+        elif max(abs(self.roll), abs(self.pitch)) > self.tilt_limit_rad:
+            out.append(
+                f"tilt over the limit: roll {math.degrees(self.roll):+.1f} deg, pitch "
+                f"{math.degrees(self.pitch):+.1f} deg (control.tilt_limit_deg = "
+                f"{self.cfg.control.tilt_limit_deg:g})"
+            )
+        q, lo, hi, m = self.q_cfg, self.lower_cfg, self.upper_cfg, self.margin
+        bad = self.known & ((q < lo - m) | (q > hi + m))
+        if bad.any():
+            for i in np.flatnonzero(bad):
+                out.append(
+                    f"joint {self.names[i]} at {q[i]:+.3f} rad beyond its limit "
+                    f"[{lo[i]:g}, {hi[i]:g}] by more than {m:g} rad"
+                )
+        return out
+
+    def _estimate(self) -> None:
+        """Leg odometry: the body position that puts the measured soles (FK of the joint
+        angles, rotated by the attitude) on the planned footholds of the support legs."""
+        fb = self.kin.fk(self.q)
+        self.feet_body = fb
+        yaw0 = self.yaw0 if self.yaw0 is not None else self.yaw
+        R = rotation_rpy(self.roll, self.pitch, self.yaw - yaw0)
+        plan = self.plan
+        if plan is not None and self.sm.state in COMMANDED:
+            self.body_est = leg_odometry(plan, fb, R)
+        else:  # no plan: soles on the ground (z = 0), xy held
+            fw = fb @ R.T  # soles relative to the body centre, world axes
+            self.body_est = np.array([self.body_est[0], self.body_est[1], float(-fw[:, 2].mean())])
+        r, p = abs(self.roll), abs(self.pitch)
+        if self.sm.state in COMMANDED:
+            self.max_abs_roll = max(self.max_abs_roll, r)
+            self.max_abs_pitch = max(self.max_abs_pitch, p)
+        phi = phi1_about_diagonal(plan, self.roll, self.pitch, self.roll_rate, self.pitch_rate)
+        if phi is not None:
+            self.phi1, self.phi1_rate = phi
+            self._phi1_sq += self.phi1 * self.phi1
+            self._phi1_n += 1
+        else:
+            self.phi1 = self.phi1_rate = 0.0
+
+    # ------------------------------------------------------------------ figures
+
+    @property
+    def distance_m(self) -> float:
+        """Estimated forward travel since the first walk began (leg odometry)."""
+        return 0.0 if self.walk_x0 is None else float(self.body_est[0] - self.walk_x0)
+
+    @property
+    def phi1_rms_rad(self) -> float:
+        return math.sqrt(self._phi1_sq / self._phi1_n) if self._phi1_n else 0.0
+
+    # ------------------------------------------------------------------ commands
+
+    def handle_command(self, t: float, verb: str, args: dict[str, Any]) -> dict[str, Any]:
+        """Apply a validated command (``telemetry.parse_command`` did the form); refuse
+        what the state does not allow. All or nothing."""
+        if verb == "estop":
+            r = self.sm.estop(t, "operator")
+            self._transitions(t)
+            return {"ok": True, "state": r.state.value, "message": r.message}
+        if verb == "mode":
+            mode = args["mode"]
+            if self.shutting_down and mode in ("stand", "walk", "reset"):
+                return {"ok": False, "error": f"the daemon is shutting down; {mode} refused"}
+            r = self.sm.request(t, mode)
+            self._transitions(t)
+            out: dict[str, Any] = {"ok": r.ok, "state": r.state.value, "message": r.message}
+            if not r.ok:
+                out["error"] = r.message
+            return out
+        if verb == "gait":
+            return self._gait_command(args)
+        return {"ok": False, "error": f"unknown verb {verb!r}"}
+
+    def _gait_command(self, args: dict[str, Any]) -> dict[str, Any]:
+        new, error = self.gait_update(args)
+        if error is None:
+            error = check_gait(self.cfg, new)
+        if error is not None:
+            return {"ok": False, "error": error}
+        return self.set_gait(new)
+
+    def gait_update(self, args: dict[str, Any]) -> tuple[dict[str, Any], str | None]:
+        """The gait parameters a ``gait`` command asks for (merged with the current
+        ones), or why not (quick checks; :func:`check_gait` does the planning one)."""
+        new = dict(self.gait)
+        new.update({k: v for k, v in args.items() if k in (*_GAIT_KEYS, "feedback")})
+        if new["feedback"] != "none" and feedback_factory() is None:
+            return new, f"attitude feedback {new['feedback']!r} is not available; only 'none'"
+        return new, None
+
+    def set_gait(self, params: dict[str, Any]) -> dict[str, Any]:
+        """Adopt checked gait parameters for the next walk start."""
+        self.gait = dict(params)
+        walking = self.ctl.walking or self.sm.state is State.WALKING
+        return {
+            "ok": True,
+            "state": self.sm.state.value,
+            "gait": dict(params),
+            "applies": "at the next walk start (stop, then walk)" if walking else "next walk",
+        }
+
+    # ------------------------------------------------------------------ payloads
+
+    def payloads(self, t: float) -> dict[str, dict[str, Any]]:
+        """This tick's joints, attitude, body and gait payloads (fresh dicts)."""
+        seq = self.seq
+        self.seq += 1
+        head = telemetry_head(t, seq)
+        joints = joints_payload(
+            head, self.names, self.q_cfg, self.qd_cfg, self.tau_cfg, self.targets, self.answered
+        )
+        attitude = attitude_payload(
+            head,
+            self.roll,
+            self.pitch,
+            self.yaw,
+            self.roll_rate,
+            self.pitch_rate,
+            self.phi1,
+            self.phi1_rate,
+            self.sensors_stale,
+        )
+        body = body_payload(head, self.plan, self.body_est, self.feet_body)
+        gait = gait_payload(
+            head,
+            self.sm.state.value,
+            self.plan,
+            self.walk_gait if self.ctl.walking else self.gait,
+            self.sway,
+            self.sm.state in COMMANDED,
+        )
+        return {"joints": joints, "attitude": attitude, "body": body, "gait": gait}
+
+    def transitions_tail(self, n: int = 8) -> list[dict[str, Any]]:
+        return [
+            {"t": tr.t, "from": tr.source.value, "to": tr.target.value, "reason": tr.reason}
+            for tr in self.sm.transitions[-n:]
+        ]
+
+    @property
+    def powered(self) -> bool:
+        return self.sm.state in ACTIVE

@@ -1,0 +1,1151 @@
+"""``titan-daemon run``: the daemon service (issue 7).
+
+One asyncio service (a TaskGroup, on a ``select()`` loop for microsecond timers) with
+these tasks:
+
+``control``
+    the control loop at ``control.rate_hz`` on the monotonic clock (own deadlines, a
+    blocking tail for the last ``service.precise_wait_s`` of each wait: see
+    :mod:`titan_daemon.service.timing`): at the deadline the targets computed at the end
+    of the previous tick go out in one ``JointBus.cycle`` (replies awaited until
+    ``can.reply_timeout_s``, at most half a period), then the safety checks, the next
+    targets from :class:`ControlCore`, and one telemetry sample to Zenoh (decimated) and
+    to the MCAP recorder (every tick); also the enable / disable special-frame sequences
+    and the controlled stop. A walk is planned (~15 ms) in a worker thread.
+``bus-supervisor``
+    watches the drivers' CAN supervision and refreshes the diagnostics (channels, joint
+    counters, sensors, loop timing) at 10 Hz for telemetry and status.
+``telemetry``
+    status snapshot for the ``titan/<id>/status`` queryable, health of the publisher.
+``commands``
+    applies the ``mode`` / ``gait`` commands between ticks (``estop`` is applied at once,
+    on arrival).
+``recorder``
+    health of the MCAP writer.
+``notifier``
+    systemd: READY after the first tick, WATCHDOG while the loop ticks on time, STATUS;
+    a status line on stdout every ``service.status_interval_s``.
+
+Failure of any task is logged, becomes a fault (damping, reason ``task <name> died:
+...``), and the service stops with exit status 1; a dead control loop gets damping
+commands from the shutdown path. SIGTERM / SIGINT (or ``--duration``): STOPPING=1 to
+systemd, then walking -> stop at four-leg support -> sit down -> disable, bounded by
+``service.stop_timeout_s`` (else damping); a second signal damps at once. Then Zenoh is
+closed, the MCAP file finalized and a summary printed. Exit status: 0 after a requested
+stop, 1 after a task failure or a stop that timed out, 2 for a bad config or option.
+
+``--sim``: the MuJoCo plant and its emulated CAN nodes run in real time in a child process
+(:mod:`titan_daemon.service.simproc`: :meth:`sim_bus.robot.SimRobot.run_realtime` on a
+socket CAN transport, one socket per channel, read by the drivers like SocketCAN; why not
+a thread: see that module). The daemon talks to it through the same drivers as to the
+robot. Without ``--config`` the built-in sim config :data:`SIM_DEFAULTS` is used
+(``configs/sim.toml`` is the same as a file; a test keeps them equal). A seventh task,
+``simulator``, fails when the child exits before the daemon stops.
+
+The loop's other threads (Zenoh publisher, MCAP writer) share the GIL: the tick hands them
+its sample last, just before it sleeps (the recorder's encoding of it waits for the next
+tick's reply round trip, which the loop would otherwise spend idle), and
+:func:`gc.freeze` after start-up keeps the cyclic GC from stopping every thread for
+~16 ms over the start-up objects. While the loop runs, the GC's full (generation 2)
+collection is not automatic: after the freeze it would come back every ~10 young
+collections with a cost that grows with what the run keeps (the one at start-up took
+13-19 ms); it runs while the robot is disabled instead, at most every
+``_IDLE_FULL_GC_S``.
+The young generations (0.1-1 ms) stay automatic.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import contextlib
+import dataclasses
+import gc
+import json
+import logging
+import math
+import os
+import signal
+import sys
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any, TextIO
+
+from titan_daemon.config import Config, ConfigError, apply_overrides, load_config, parse_config
+from titan_daemon.runtime.core import (
+    DIAGNOSTIC_JOINT_KEYS,
+    ControlCore,
+    check_gait,
+    feedback_factory,
+    plan_walk,
+)
+from titan_daemon.runtime.statemachine import State
+from titan_daemon.runtime.streams import SCHEMA_VERSION
+from titan_daemon.service.simproc import SimProcess
+from titan_daemon.service.timing import (
+    LoopTiming,
+    RealtimeReport,
+    run_precise,
+    setup_realtime,
+    wait_until,
+)
+
+__all__ = [
+    "DEFAULT_CONFIG_PATH",
+    "SIM_DEFAULTS",
+    "Service",
+    "format_summary",
+    "register",
+    "resolve_config",
+    "sim_config",
+]
+
+log = logging.getLogger("titan_daemon.service.app")
+
+DEFAULT_CONFIG_PATH = "/etc/titan-daemon/titan8.toml"
+EXIT_OK, EXIT_FAILURE, EXIT_CONFIG = 0, 1, 2
+
+SIM_DEFAULTS: dict[str, Any] = {
+    "can": {"interface": "virtual"},
+    "gait": {"speed_mps": 0.1},
+    "sim": {"initial_pose": "sit"},
+    "control": {"max_missed_replies": 100},
+    "sensors": {"stale_after_s": 0.2},
+    "service": {
+        "stand_on_start": True,
+        "walk_on_start": True,
+        "sched_fifo_priority": 10,
+        "lock_memory": False,
+    },
+    "recorder": {"dir": "recordings"},
+}
+"""The built-in config of ``run --sim`` (over the defaults; ``configs/sim.toml`` holds the
+same keys, with the reasons): the virtual bus, the robot starting on the ground, standing
+up and walking at a modest 0.1 m/s, recordings in ``./recordings``; SCHED_FIFO 10 when
+permitted, no mlockall (it pins ~0.9 GB: every thread stack and arena); and since the
+simulator is just another process on a machine that may be busy, faults for missing
+replies after 200 ms (100 cycles) and for stale sensors after 200 ms instead of the robot's
+10 ms and 20 ms."""
+
+_ENABLE_TRIES = 20  # ticks of enter-motor-mode attempts before it is a fault
+_DISABLE_TRIES = 5
+_DAMPING_HOLD_S = 0.2  # damping commands sent before exiting from damping
+_GC_GEN2_NEVER = 1 << 30  # generation-2 threshold: no automatic full collection
+_IDLE_FULL_GC_S = 30.0  # a full collection at most this often, only while disabled
+_DIAG_INTERVAL_S = 0.1
+_DIAG_MIN_SLACK_S = 0.0006  # a diagnostics part runs only with this much left in the tick
+_WALK_LEAD_S = 0.25  # a walk starts this long after its planning began (~15-100 ms)
+_SECOND_SIGNAL_S = 1.0  # a second SIGINT/SIGTERM at least this much later damps at once
+_PRECISE_TIMER_SLACK_S = 1e-4  # JointBus reply-timer lead on the select() loop
+
+
+def sim_config(overrides: Sequence[str] = ()) -> Config:
+    """The built-in sim config with ``--set`` overrides applied."""
+    raw = apply_overrides(SIM_DEFAULTS, overrides) if overrides else SIM_DEFAULTS
+    return parse_config(
+        raw, "built-in sim config (configs/sim.toml)" + (" with --set" if overrides else "")
+    )
+
+
+def resolve_config(
+    config: str | None,
+    overrides: Sequence[str],
+    sim: bool,
+    *,
+    default_path: str | None = None,
+) -> Config:
+    """The config of ``run``: ``--config``, else the default path, else (``--sim``) the
+    built-in sim config. With ``--sim`` the CAN interface is always ``virtual``. Raises
+    ConfigError (exit 2) when there is none."""
+    if config is None and sim:
+        return sim_config(overrides)
+    if default_path is None:
+        default_path = DEFAULT_CONFIG_PATH
+    if config is None:
+        if not Path(default_path).exists():
+            raise ConfigError(
+                "run",
+                "--config",
+                default_path,
+                f"no config file: {default_path} does not exist; give --config PATH "
+                "(e.g. configs/titan8.toml), or --sim for the simulator demo",
+            )
+        config = default_path
+    cfg = load_config(config, overrides)
+    if sim and cfg.can.interface != "virtual":
+        log.info(
+            "--sim: can.interface %s -> virtual (the simulator child speaks it)", cfg.can.interface
+        )
+        cfg = dataclasses.replace(cfg, can=dataclasses.replace(cfg.can, interface="virtual"))
+    return cfg
+
+
+class Service:
+    """The daemon (see the module doc). ``run()`` returns the exit status.
+
+    ``sim``: run the simulator (a child process); ``sim_faults``: fault specs for it
+    (``sim_bus.faults.parse_fault_spec``; times are simulator seconds, i.e. since start).
+    ``duration_s``: stop by itself after that long. ``notifier``: an sd_notify client
+    (default: from the environment). ``install_signals``: SIGTERM/SIGINT handlers (main
+    thread only). ``out``: where the start line, status lines and summary go.
+    """
+
+    def __init__(
+        self,
+        cfg: Config,
+        *,
+        sim: bool = False,
+        sim_faults: Sequence[str] = (),
+        duration_s: float | None = None,
+        notifier: Any = None,
+        install_signals: bool = True,
+        out: TextIO | None = None,
+        json_summary: bool = False,
+    ) -> None:
+        from titan_daemon.service.sdnotify import Notifier
+
+        self.cfg = cfg
+        self.sim = sim
+        self.sim_fault_specs = list(sim_faults)
+        self.duration_s = duration_s
+        self.notifier = notifier if notifier is not None else Notifier()
+        self.install_signals = install_signals
+        self.out = out if out is not None else sys.stdout
+        self.json_summary = json_summary
+        self.core = ControlCore(cfg, plan_walks_inline=False)
+        self.period_s = 1.0 / cfg.control.rate_hz
+        # Replies are awaited at most half a period: the rest of the tick (checks,
+        # telemetry, the next targets) must fit before the next deadline.
+        self.reply_window_s = min(cfg.can.reply_timeout_s, 0.5 * self.period_s)
+        self.timing = LoopTiming(self.period_s)
+        self.realtime = RealtimeReport()
+        self.exit_status = EXIT_OK
+        self.failures: list[str] = []
+        self.stop_reason: str | None = None
+        self.summary_data: dict[str, Any] = {}
+        self.simproc: SimProcess | None = None
+        self._sim_end: dict[str, Any] = {}
+        self.buses: Any = None
+        self.joints: Any = None
+        self.reader: Any = None
+        self.recorder: Any = None
+        self.telemetry: Any = None
+        self.loop: asyncio.AbstractEventLoop | None = None
+        self.t0 = 0.0
+        self.last_tick_end: float | None = None
+        self._control_done: asyncio.Event | None = None
+        self._commands: asyncio.Queue | None = None
+        self._log_handler: logging.Handler | None = None
+        self._first_signal: float | None = None
+        self._autostart = cfg.service.stand_on_start
+        self._enable_tries = 0
+        self._disable_tries = 0
+        self._bus_off_counts: dict[str, int] = {}
+        self._diag_seq = 0
+        self._diag_channels: dict[str, Any] = {}
+        self._diag_joints: dict[str, Any] = {}
+        self._diag_sensors: dict[str, Any] = {}
+        self._loop_stats: dict[str, Any] = self.timing.stats()
+        self._next_diag_record = 0.0
+        self._unrecorded: tuple[int, dict[str, Any]] | None = None  # (t_ns, payloads)
+        self._gc_thresholds = gc.get_threshold()
+        self._diag_part = 0
+        self._next_diag = 0.0
+        self._diag_min_slack_s = min(_DIAG_MIN_SLACK_S, 0.3 * self.period_s)
+        self._next_idle_gc = _IDLE_FULL_GC_S
+        self._stop_started: float | None = None
+        self._damping_since: float | None = None
+        self._sim_x0: float | None = None
+        self._walk_task: asyncio.Task | None = None
+
+    # ------------------------------------------------------------------ time
+
+    def now(self) -> float:
+        """Service time: monotonic seconds since start (the ``t`` of telemetry)."""
+        return time.monotonic() - self.t0
+
+    # ------------------------------------------------------------------ run
+
+    async def run(self) -> int:
+        loop = asyncio.get_running_loop()
+        self.loop = loop
+        self.t0 = loop.time()
+        self._control_done = asyncio.Event()
+        self._commands = asyncio.Queue()
+        try:
+            status = await self._setup()
+            if status is not None:
+                return status
+            self._print_start()
+            # Everything made so far (modules, MuJoCo, Zenoh, configs) leaves the cyclic
+            # GC's generations: a full collection over it stopped every thread for ~16 ms.
+            gc.collect()
+            gc.freeze()
+            gc.set_threshold(*self._gc_thresholds[:2], _GC_GEN2_NEVER)
+            if self.install_signals:
+                for sig in (signal.SIGTERM, signal.SIGINT):
+                    loop.add_signal_handler(sig, self._on_signal, sig)
+            if self.duration_s is not None:
+                loop.call_later(
+                    self.duration_s, self.request_stop, f"--duration {self.duration_s:g} s"
+                )
+            async with asyncio.TaskGroup() as tg:
+                tg.create_task(self._guard("control", self._control_loop()))
+                tg.create_task(self._guard("bus-supervisor", self._bus_supervisor()))
+                tg.create_task(self._guard("telemetry", self._telemetry_task()))
+                tg.create_task(self._guard("commands", self._command_task()))
+                tg.create_task(self._guard("recorder", self._recorder_task()))
+                tg.create_task(self._guard("notifier", self._notifier_task()))
+                tg.create_task(self._guard("simulator", self._sim_task()))
+        finally:
+            gc.set_threshold(*self._gc_thresholds)
+            if self.install_signals:
+                for sig in (signal.SIGTERM, signal.SIGINT):
+                    with contextlib.suppress(Exception):
+                        loop.remove_signal_handler(sig)
+            await self._teardown()
+        self._print_summary()
+        return self.exit_status
+
+    async def _setup(self) -> int | None:
+        """Open everything; an exit status when something cannot start."""
+        from drivers.bus import BusManager
+        from drivers.joint_bus import TIMER_SLACK_S, JointBus
+        from drivers.sensors import SensorReader
+        from titan_daemon.recording.writer import Recorder, RecorderError, RecorderLogHandler
+
+        cfg = self.cfg
+        factory = None
+        if self.sim:
+            self.simproc = SimProcess(cfg, self.sim_fault_specs)
+            await self.simproc.start()  # the child imports MuJoCo while we set up
+            factory = self.simproc.bus_factory
+
+        self.buses = BusManager(cfg.can, bus_factory=factory)
+        # JointBus arms its reply timer early by the loop's timer granularity.
+        precise = getattr(self.loop, "titan_precise_timers", False)
+        self.joints = JointBus(
+            cfg,
+            self.buses,
+            damping_kd=cfg.control.damping_kd,
+            timer_slack_s=_PRECISE_TIMER_SLACK_S if precise else TIMER_SLACK_S,
+        )
+        self.reader = SensorReader(cfg.sensors)
+        self.reader.attach(self.buses)
+        if cfg.recorder.process and cfg.recorder.enabled:
+            from titan_daemon.recording.process import RecorderProcess
+
+            self.recorder = RecorderProcess(cfg)
+        else:
+            self.recorder = Recorder(cfg)
+        try:
+            await asyncio.to_thread(self.recorder.start)
+        except RecorderError as e:
+            print(
+                f"titan-daemon run: cannot record: {e} "
+                "(set recorder.dir, or recorder.enabled = false)",
+                file=sys.stderr,
+            )
+            return EXIT_FAILURE
+        if cfg.recorder.raw_can:
+            rec = self.recorder
+
+            def tap(channel: str, msg: Any, is_tx: bool, _t: float) -> None:
+                rec.record_can(
+                    time.time_ns(),
+                    channel,
+                    msg.arbitration_id,
+                    msg.data,
+                    not is_tx,
+                    extended=msg.is_extended_id,
+                )
+
+            self.buses.add_tap(tap)
+        if cfg.recorder.enabled:
+            self._log_handler = RecorderLogHandler(self.recorder)
+            logging.getLogger().addHandler(self._log_handler)
+        if self.simproc is not None:
+            try:
+                info = await self.simproc.wait_ready()
+            except ValueError as e:
+                print(f"titan-daemon run: {e}", file=sys.stderr)
+                return EXIT_CONFIG
+            except RuntimeError as e:
+                print(f"titan-daemon run: {e}", file=sys.stderr)
+                return EXIT_FAILURE
+            self._sim_x0 = float(info["body_pos_m"][0])
+        ok = await self.buses.start()
+        if not ok:
+            down = [n for n, ch in self.buses.channels.items() if ch.state != "up"]
+            log.error("CAN channels %s did not open; retrying with backoff", down)
+        if cfg.service.telemetry:
+            import zenoh
+
+            from titan_daemon.telemetry.server import TelemetryServer
+
+            self.telemetry = TelemetryServer.from_config(cfg, handler=self, loop=self.loop)
+            try:
+                await asyncio.to_thread(self.telemetry.open)
+            except ConfigError as e:
+                print(f"titan-daemon run: config error: {e}", file=sys.stderr)
+                self.telemetry = None
+                return EXIT_CONFIG
+            except zenoh.ZError as e:
+                print(
+                    f"titan-daemon run: Zenoh session failed ({', '.join(cfg.zenoh.listen)}): {e}",
+                    file=sys.stderr,
+                )
+                self.telemetry = None
+                return EXIT_FAILURE
+        make = feedback_factory()
+        if cfg.control.feedback != "none" and make is not None:
+            # the LQR designs take ~1.5 s the first time: not on the loop, not mid-walk
+            await asyncio.to_thread(make, cfg)
+        # After the helper threads exist: FIFO with reset-on-fork for threads made later.
+        s = cfg.service
+        self.realtime = setup_realtime(
+            s.sched_fifo_priority, s.lock_memory, s.gil_switch_interval_s
+        )
+        log.info("real time: %s", self.realtime.line())
+        return None
+
+    async def _teardown(self) -> None:
+        if self._control_done is not None:
+            self._control_done.set()
+        if self.telemetry is not None:
+            self.telemetry.set_status(self.status_snapshot())
+            try:
+                await asyncio.wait_for(asyncio.to_thread(self.telemetry.close), 10.0)
+            except Exception as e:
+                log.error("zenoh close: %s", e)
+        if self._log_handler is not None:
+            logging.getLogger().removeHandler(self._log_handler)
+            self._log_handler = None
+        if self.recorder is not None:
+            try:
+                await asyncio.wait_for(asyncio.to_thread(self.recorder.close), 20.0)
+            except Exception as e:
+                log.error("recorder close: %s", e)
+        self._collect_summary()
+        if self.buses is not None:
+            await self.buses.stop()
+        if self.simproc is not None:
+            self._sim_end = await self.simproc.stop()
+        self.notifier.status(
+            f"stopped: {self.stop_reason or 'setup failed'}; exit {self.exit_status}"
+        )
+        self.notifier.close()
+
+    # ------------------------------------------------------------------ stop, failure
+
+    def request_stop(self, reason: str) -> None:
+        """Begin the controlled stop (idempotent; the first reason is kept)."""
+        if self.stop_reason is not None:
+            return
+        self.stop_reason = reason
+        log.info("stop requested (%s): %s", reason, self.core.state.value)
+        self.notifier.stopping(f"stopping ({reason}): {self.core.state.value}")
+
+    def _on_signal(self, sig: int) -> None:
+        name = signal.Signals(sig).name
+        now = self.now()
+        if self._first_signal is None:
+            self._first_signal = now
+            self.request_stop(name)
+        elif now - self._first_signal >= _SECOND_SIGNAL_S:
+            # (a repeat within a second is the same stop: tools like timeout(1) signal
+            # both the process and its group)
+            self.core.fault(now, f"{name} again during the stop: immediate damping")
+
+    async def _guard(self, name: str, coro: Any) -> None:
+        try:
+            await coro
+            if name != "control" and not self._control_done.is_set():
+                raise RuntimeError("ended unexpectedly")
+        except asyncio.CancelledError:
+            raise
+        except Exception as e:
+            log.exception("task %s died", name)
+            self._task_failed(name, e)
+            if name == "control":
+                await self._emergency_damping()
+        finally:
+            if name == "control":
+                self._control_done.set()
+                with contextlib.suppress(Exception):
+                    self._commands.put_nowait(None)
+
+    def _task_failed(self, name: str, exc: BaseException) -> None:
+        text = f"task {name} died: {type(exc).__name__}: {exc}"
+        self.failures.append(text)
+        self.exit_status = EXIT_FAILURE
+        self.core.fault(self.now(), text)
+        self.request_stop(f"task {name} died")
+
+    async def _emergency_damping(self) -> None:
+        """The control loop died: damping commands for a moment (the actuators' own
+        watchdog damps after that)."""
+        end = time.monotonic() + _DAMPING_HOLD_S
+        while time.monotonic() < end:
+            try:
+                await self.joints.cycle(self.core.damping, timeout=self.reply_window_s)
+            except Exception as e:  # the bus layer itself is broken: nothing more to do
+                log.error("emergency damping failed: %s", e)
+                return
+            await asyncio.sleep(self.period_s)
+
+    # ------------------------------------------------------------------ control loop
+
+    async def _control_loop(self) -> None:
+        """The tick: at the deadline send the targets computed at the end of the previous
+        tick (from the replies then, for this tick's time: the commands leave on time,
+        not after the controller's computation), collect the replies until the reply
+        window closes, check, publish and record, then compute the next targets. Targets
+        are recomputed at the deadline when the state changed meanwhile (a command, an
+        e-stop)."""
+        loop = self.loop
+        assert loop is not None
+        core, joints, reader, timing = self.core, self.joints, self.reader, self.timing
+        period = self.period_s
+        window = self.reply_window_s
+        precise = self.cfg.service.precise_wait_s
+        spin = min(self.cfg.service.spin_wait_s, precise)
+        t0 = self.t0
+        deadline = loop.time()
+        targets = None
+        while True:
+            await wait_until(deadline, precise, spin)
+            wake = loop.time()
+            timing.tick(wake, deadline)
+            t = wake - t0
+            if core.need_enable:
+                res = await joints.enable(timeout=window, attempts=1)
+                core.observe(t, joints.last_states, res.missing, reader.snapshot(), ())
+                self._enable_tries += 1
+                if res.ok:
+                    self._enable_tries = 0
+                    core.enabled(t)
+                elif self._enable_tries >= _ENABLE_TRIES:
+                    self._enable_tries = 0
+                    core.fault(t, "enable failed: no answer from " + ", ".join(res.missing_names))
+            elif core.need_disable:
+                res = await joints.disable(timeout=window, attempts=1)
+                core.observe(t, joints.last_states, res.missing, reader.snapshot(), ())
+                self._disable_tries += 1
+                if res.ok or self._disable_tries >= _DISABLE_TRIES:
+                    if not res.ok:
+                        log.warning(
+                            "exit motor mode: no answer from %s", ", ".join(res.missing_names)
+                        )
+                    self._disable_tries = 0
+                    core.need_disable = False
+            else:
+                if targets is None or core.targets_outdated:
+                    targets = core.command(t)
+                res = await joints.cycle(targets, timeout=window, while_waiting=self._record)
+                core.observe(t, joints.last_states, res.missing, reader.snapshot(), self._bus_off())
+            self._record()  # if the tick had no cycle
+            targets = None
+            payloads = core.payloads(t)  # this tick's (command(next) moves on)
+            t_ns = time.time_ns()
+            if self._autostart:
+                self._autostart_step(t)
+            if self.stop_reason is not None and self._stop_step(t):
+                self._unrecorded = self._emit(t, payloads, t_ns)
+                self._record()
+                break
+            nxt = deadline + period
+            now = loop.time()
+            if now > nxt + period:  # stalled: resynchronise rather than run a burst of ticks
+                skipped = int((now - nxt) / period)
+                timing.skipped += skipped
+                nxt += skipped * period
+            if not (core.need_enable or core.need_disable):
+                targets = core.command(nxt - t0)
+            if core.walk_request is not None and self._walk_task is None:
+                self._walk_task = loop.create_task(self._plan_walk(nxt - t0 + _WALK_LEAD_S))
+            self._unrecorded = self._emit(t, payloads, t_ns)
+            self._diagnostics_step(loop.time(), nxt)
+            if t >= self._next_idle_gc and core.state is State.DISABLED:
+                self._next_idle_gc = t + _IDLE_FULL_GC_S
+                gc.collect()  # the full collection (module doc): nothing is commanded now
+            now = loop.time()
+            timing.tick_end(now, nxt)
+            self.last_tick_end = now
+            deadline = nxt
+
+    async def _plan_walk(self, t_start: float) -> None:
+        """Plan the requested walk in a worker thread; install it between ticks."""
+        token, clone, params, t_start = self.core.take_walk_request(t_start)
+        try:
+            result: Any = await asyncio.to_thread(plan_walk, clone, params, t_start)
+        except Exception as e:  # ValueError: cannot be walked; anything else: a bug
+            result = e
+        finally:
+            self._walk_task = None
+        if self.core.install_walk(token, result, self.now()):
+            lead = t_start - self.now()
+            if lead < 0:
+                log.warning("walk planning took %.0f ms longer than its lead", -lead * 1e3)
+
+    def _bus_off(self) -> list[str]:
+        out = []
+        counts = self._bus_off_counts
+        for name, ch in self.buses.channels.items():
+            n = ch.c.bus_off
+            if n != counts.get(name, 0) or ch.error_state == "bus_off":
+                counts[name] = n
+                out.append(name)
+        return out
+
+    def _autostart_step(self, t: float) -> None:
+        core = self.core
+        if core.state is not State.DISABLED or core.need_disable:
+            self._autostart = False
+            return
+        ready = bool(core.known.all() and core.answered.all()) and not core.sensors_stale
+        if ready:
+            self._autostart = False
+            log.info("stand_on_start: all joints answer and the sensors are fresh: standing up")
+            core.handle_command(t, "mode", {"mode": "stand"})
+            if self.cfg.service.walk_on_start:
+                core.handle_command(t, "mode", {"mode": "walk"})
+        elif t > self.cfg.service.stand_on_start_timeout_s:
+            self._autostart = False
+            missing = [n for n, k in zip(core.names, core.answered, strict=True) if not k]
+            log.error(
+                "stand_on_start: not standing up: %s",
+                f"joints {', '.join(missing)} do not answer" if missing else "sensors stale",
+            )
+
+    def _stop_step(self, t: float) -> bool:
+        """One tick of the controlled stop; True when the loop may end."""
+        core = self.core
+        if self._stop_started is None:
+            self._stop_started = t
+            core.shutting_down = True
+            if core.state is State.WALKING:
+                core.handle_command(t, "mode", {"mode": "stop"})
+        s = core.state
+        if t - self._stop_started > self.cfg.service.stop_timeout_s and s is not State.DAMPING:
+            core.fault(
+                t,
+                "stop did not finish within service.stop_timeout_s = "
+                f"{self.cfg.service.stop_timeout_s:g} s",
+            )
+            self.exit_status = EXIT_FAILURE
+            s = core.state
+        if s is State.STANDING:
+            core.handle_command(t, "mode", {"mode": "sit"})
+        elif s is State.ENABLING:
+            core.handle_command(t, "mode", {"mode": "disable"})
+        elif s is State.DISABLED:
+            return not core.need_disable
+        elif s is State.DAMPING:
+            if self._damping_since is None:
+                self._damping_since = t
+            return t - self._damping_since >= _DAMPING_HOLD_S
+        return False
+
+    # ------------------------------------------------------------------ telemetry
+
+    def _diagnostics(self, t: float) -> dict[str, Any]:
+        seq = self._diag_seq
+        self._diag_seq += 1
+        drops = {
+            "telemetry": self.telemetry.stats()["dropped"] if self.telemetry is not None else 0,
+            "recorder": self.recorder.dropped if self.recorder is not None else 0,
+        }
+        return {
+            "t": t,
+            "seq": seq,
+            "schema": SCHEMA_VERSION,
+            "loop": self._loop_stats,
+            "channels": self._diag_channels,
+            "joints": self._diag_joints,
+            "sensors": self._diag_sensors,
+            "queue_drops": drops,
+            "faults": list(self.core.sm.faults),
+        }
+
+    def _emit(self, t: float, payloads: dict[str, Any], t_ns: int) -> tuple[int, dict[str, Any]]:
+        """Hand one tick's payloads to Zenoh (decimated); returns what to record (every
+        tick, :meth:`_record`). Called last in the tick, just before the wait: the
+        publisher thread wakes when the loop is about to give the GIL up, not in the
+        middle of its work."""
+        tel = self.telemetry
+        if tel is not None:
+            full = dict(payloads)
+            full["diagnostics"] = self._diagnostics(t)
+            if tel.publish(full):
+                payloads = full  # record diagnostics at the telemetry rate, as published
+        elif t >= self._next_diag_record:
+            self._next_diag_record = t + 1.0 / self.cfg.zenoh.telemetry_rate_hz
+            payloads["diagnostics"] = self._diagnostics(t)
+        return t_ns, payloads
+
+    def _record(self) -> None:
+        """Record the previous tick's sample (its JSON encoding and hand-over to the
+        writer, ~0.1 ms): run while the next tick's replies are on their way, time the
+        loop would otherwise spend waiting."""
+        item, self._unrecorded = self._unrecorded, None
+        if item is not None:
+            self.recorder.record(*item)
+
+    def status_snapshot(self) -> dict[str, Any]:
+        core = self.core
+        sm = core.sm
+        return {
+            "state": sm.state.value,
+            "reason": sm.reason,
+            "since_s": sm.since,
+            "uptime_s": self.now(),
+            "mode": "sim" if self.sim else "robot",
+            "loop": self._loop_stats,
+            "faults": list(sm.faults),
+            "failures": list(self.failures),
+            "transitions": core.transitions_tail(),
+            "gait": dict(core.gait),
+            "walking": core.ctl.walking,
+            "distance_m": core.distance_m,
+            "body_estimated": core.body_est.tolist(),
+            "joints_not_answering": [
+                n for n, a in zip(core.names, core.answered, strict=True) if not a
+            ],
+            "sensors_stale": core.sensors_stale,
+            "recorder": {
+                "file": str(self.recorder.files[-1])
+                if self.recorder and self.recorder.files
+                else "",
+                "dropped": self.recorder.dropped if self.recorder else 0,
+            },
+            "realtime": self.realtime.as_dict(),
+            "stopping": self.stop_reason,
+            "sim_faults": self.sim_fault_specs,
+            "sim_pid": self.simproc.ready_info.get("pid") if self.simproc is not None else None,
+        }
+
+    def _status_line(self) -> str:
+        core = self.core
+        ls = self._loop_stats
+        err = ls.get("period_error_p99_s", math.nan)
+        return (
+            f"titan-daemon t={self.now():.1f}s state={core.state.value} "
+            f"x={core.body_est[0]:+.3f}m z={core.body_est[2]:.3f}m "
+            f"roll={math.degrees(core.roll):+.1f}deg pitch={math.degrees(core.pitch):+.1f}deg "
+            f"loop={ls.get('rate_hz', math.nan):.1f}Hz p99err={err * 1e3:.3f}ms "
+            f"overruns={ls.get('overruns', 0)} faults={','.join(core.sm.faults) or 'none'}"
+        )
+
+    # ------------------------------------------------------------------ command handler
+
+    def handle_command(self, verb: str, payload: dict[str, Any]) -> Any:
+        """:class:`titan_daemon.telemetry.server.CommandHandler`, on the loop: estop at once,
+        the rest through the ``commands`` task (applied between ticks)."""
+        if verb == "estop":
+            r = self.core.handle_command(self.now(), verb, payload)
+            self._publish_status()
+            return r
+        fut = self.loop.create_future()
+        self._commands.put_nowait((verb, payload, fut))
+        return fut
+
+    def _publish_status(self) -> None:
+        if self.telemetry is not None:
+            self.telemetry.set_status(self.status_snapshot())
+
+    async def _command_task(self) -> None:
+        q = self._commands
+        while True:
+            item = await q.get()
+            if item is None:
+                break
+            verb, payload, fut = item
+            if fut.done():
+                continue
+            try:
+                if verb == "gait":  # planning check off the loop (~15 ms)
+                    new, error = self.core.gait_update(payload)
+                    if error is None:
+                        error = await asyncio.to_thread(check_gait, self.cfg, new)
+                    r = {"ok": False, "error": error} if error else self.core.set_gait(new)
+                else:
+                    r = self.core.handle_command(self.now(), verb, payload)
+            except Exception as e:
+                if not fut.done():
+                    fut.set_exception(e)
+                raise
+            if not fut.done():
+                fut.set_result(r)
+            self._publish_status()
+        while not q.empty():  # refuse what came in after the control loop ended
+            item = q.get_nowait()
+            if item is not None and not item[2].done():
+                item[2].set_result(
+                    {"ok": False, "error": "the daemon is shutting down; not applied"}
+                )
+
+    # ------------------------------------------------------------------ other tasks
+
+    async def _until_done(self, interval_s: float) -> bool:
+        """Sleep interval_s; True once the control loop has ended."""
+        with contextlib.suppress(TimeoutError):
+            await asyncio.wait_for(self._control_done.wait(), interval_s)
+        return self._control_done.is_set()
+
+    async def _sim_task(self) -> None:
+        """--sim: the simulator process must live as long as the control loop."""
+        done = asyncio.ensure_future(self._control_done.wait())
+        if self.simproc is None:
+            await done
+            return
+        exited = asyncio.ensure_future(self.simproc.wait())
+        try:
+            await asyncio.wait({done, exited}, return_when=asyncio.FIRST_COMPLETED)
+        finally:
+            for f in (done, exited):
+                if not f.done():
+                    f.cancel()
+        if exited.done() and not exited.cancelled() and not self._control_done.is_set():
+            raise RuntimeError(f"the simulator process exited with status {exited.result()}")
+
+    async def _bus_supervisor(self) -> None:
+        while not await self._until_done(_DIAG_INTERVAL_S):
+            task = getattr(self.buses, "_task", None)  # drivers' supervision task
+            if task is not None and task.done():
+                exc = None if task.cancelled() else task.exception()
+                raise RuntimeError(f"CAN supervision ended: {exc!r}")
+
+    def _refresh_diagnostics(self, part: int) -> None:
+        """Refresh one part of the diagnostics figures: 0 loop timing, 1 channels, 2 joints,
+        3 sensors (each 0.1-0.3 ms of numpy and dict work)."""
+        if part == 0:
+            self._loop_stats = self.timing.stats()
+        elif part == 1:
+            chans = self.buses.diagnostics()["channels"]
+            for d in chans.values():
+                d.pop("expected_ids", None)
+            self._diag_channels = chans
+        elif part == 2:
+            jd = self.joints.diagnostics()["joints"]
+            self._diag_joints = {
+                name: {k: d[k] for k in DIAGNOSTIC_JOINT_KEYS} for name, d in jd.items()
+            }
+        else:
+            self._diag_sensors = self.reader.diagnostics(time.monotonic())
+
+    def _diagnostics_step(self, now: float, next_deadline: float) -> None:
+        """At the end of a tick: the next part of the diagnostics refresh, if one is due and
+        the tick's slack has room for it. Run from a timer task instead, the refresh (0.6 ms
+        median, 1.7 ms p99 at once) landed on deadlines at random and made ticks late."""
+        part = self._diag_part
+        if part == 0 and now < self._next_diag:
+            return
+        overdue = now - self._next_diag > 5 * _DIAG_INTERVAL_S  # never starve it entirely
+        if next_deadline - now < self._diag_min_slack_s and not overdue:
+            return
+        if part == 0:
+            self._next_diag = now + _DIAG_INTERVAL_S
+        self._refresh_diagnostics(part)
+        self._diag_part = (part + 1) % 4
+
+    async def _telemetry_task(self) -> None:
+        tel = self.telemetry
+        while not await self._until_done(0.1):
+            if tel is None:
+                continue
+            tel.set_status(self.status_snapshot())
+            if not tel.publisher_alive:
+                raise RuntimeError("the telemetry publisher thread died")
+
+    async def _recorder_task(self) -> None:
+        rec = self.recorder
+        errors = 0
+        while not await self._until_done(0.5):
+            if not rec.enabled:
+                continue
+            if not rec.writer_alive:
+                raise RuntimeError("the MCAP writer (thread or process) died")
+            st = rec.stats()
+            if st["io_errors"] > errors:
+                errors = st["io_errors"]
+                log.error("recorder: %d I/O errors (%s)", errors, st["last_error"])
+
+    async def _notifier_task(self) -> None:
+        n = self.notifier
+        interval = self.cfg.service.status_interval_s
+        next_line = time.monotonic() + interval if interval > 0 else math.inf
+        next_status = 0.0
+        while not await self._until_done(0.05):
+            now = time.monotonic()
+            last = self.last_tick_end
+            healthy = (
+                last is not None and now - last < max(0.1, 10 * self.period_s) and not self.failures
+            )
+            text = self._systemd_status()
+            n.on_tick(now, healthy, text)
+            if now >= next_status:
+                next_status = now + 2.0
+                if n.ready_sent:
+                    n.status(text)
+            if now >= next_line:
+                next_line = now + interval
+                print(self._status_line(), file=self.out, flush=True)
+
+    def _systemd_status(self) -> str:
+        ls = self._loop_stats
+        return (
+            f"{self.core.state.value}; loop {ls.get('rate_hz', math.nan):.0f} Hz, p99 period "
+            f"error {ls.get('period_error_p99_s', math.nan) * 1e3:.2f} ms, overruns "
+            f"{ls.get('overruns', 0)}; faults: {', '.join(self.core.sm.faults) or 'none'}"
+        )
+
+    # ------------------------------------------------------------------ output
+
+    def _print_start(self) -> None:
+        cfg = self.cfg
+        where = (
+            "simulator (MuJoCo plant in a child process, CAN over sockets)"
+            if self.sim
+            else (f"{cfg.can.interface} {','.join(cfg.can.channels)}")
+        )
+        tel = (
+            f"zenoh {','.join(cfg.zenoh.listen)} "
+            f"(titan/{cfg.robot.id}/**, {cfg.zenoh.telemetry_rate_hz:g} Hz)"
+            if self.telemetry is not None
+            else "zenoh off"
+        )
+        rec = str(self.recorder.files[-1]) if self.recorder.files else "recording off"
+        lines = [
+            f"titan-daemon run: {where}; control {cfg.control.rate_hz:g} Hz; {tel}",
+            f"  recording: {rec}",
+            f"  real time: {self.realtime.line()}",
+        ]
+        if self.sim_fault_specs:
+            lines.append(f"  simulator faults: {', '.join(self.sim_fault_specs)}")
+        s = cfg.service
+        plan = (
+            "stand up" + (" and walk" if s.walk_on_start else "")
+            if s.stand_on_start
+            else "wait for commands (mode stand)"
+        )
+        stop = (
+            f"stops after {self.duration_s:g} s"
+            if self.duration_s is not None
+            else "Ctrl-C / SIGTERM stops"
+        )
+        lines.append(f"  {plan}; {stop} (stop, sit down, disable)")
+        print("\n".join(lines), file=self.out, flush=True)
+
+    def _collect_summary(self) -> None:
+        core = self.core
+        run = self.timing.run_stats()
+        frames = {"can_tx": 0, "can_rx": 0, "joint_replies_missing": 0, "joint_replies_late": 0}
+        if self.buses is not None:
+            for ch in self.buses.channels.values():
+                frames["can_tx"] += ch.c.tx_frames
+                frames["can_rx"] += ch.c.rx_frames
+            for d in self.joints.diagnostics()["joints"].values():
+                frames["joint_replies_missing"] += d["missing"]
+                frames["joint_replies_late"] += d["late"]
+            frames["sensor_frames"] = sum(
+                int(v.get("frames", 0)) for v in self.reader.diagnostics().values()
+            )
+        rec = self.recorder.stats() if self.recorder is not None else {}
+        self.summary_data = {
+            "exit_status": self.exit_status,
+            "stop_reason": self.stop_reason,
+            "failures": list(self.failures),
+            "state": core.state.value,
+            "reason": core.sm.reason,
+            "faults": list(core.sm.faults),
+            "uptime_s": self.now(),
+            "transitions": len(core.sm.transitions),
+            "walks": core.started_walks,
+            "distance_m": core.distance_m,
+            "max_roll_deg": math.degrees(core.max_abs_roll),
+            "max_pitch_deg": math.degrees(core.max_abs_pitch),
+            "phi1_rms_deg": math.degrees(core.phi1_rms_rad),
+            "loop": run,
+            "frames": frames,
+            "telemetry": self.telemetry.stats() if self.telemetry is not None else None,
+            "recorder": {
+                "files": [str(p) for p in self.recorder.files] if self.recorder else [],
+                "samples": rec.get("samples", 0),
+                "messages": rec.get("messages", 0),
+                "dropped": rec.get("dropped", 0),
+            },
+            "mcap": str(self.recorder.files[-1]) if self.recorder and self.recorder.files else None,
+            "realtime": self.realtime.as_dict(),
+            "cpu_s": sum(os.times()[:2]),
+        }
+
+    def _print_summary(self) -> None:
+        d = self.summary_data
+        if not d:
+            return
+        end = self._sim_end
+        if end.get("body_pos_m"):
+            d["sim_travel_m"] = float(end["body_pos_m"][0] - (self._sim_x0 or 0.0))
+            d["sim_body_height_m"] = float(end["body_pos_m"][2])
+            d["sim_counters"] = end.get("counters", {})
+        if self.json_summary:
+            print(json.dumps(d), file=self.out, flush=True)
+            return
+        print(format_summary(d), file=self.out, flush=True)
+
+
+def format_summary(d: dict[str, Any]) -> str:
+    """The summary printed at exit (``d``: :attr:`Service.summary_data`)."""
+    lp, fr, ms = d["loop"], d["frames"], 1e3
+    sim = f", {d['sim_travel_m']:.3f} m in the simulator" if "sim_travel_m" in d else ""
+    lines = [
+        f"titan-daemon run: stopped ({d['stop_reason']}) after {d['uptime_s']:.1f} s, "
+        f"exit status {d['exit_status']}",
+        f"  state        {d['state']} ({d['reason']})",
+        f"  faults       {', '.join(d['faults']) or 'none'}",
+        f"  distance     {d['distance_m']:.3f} m estimated (leg odometry){sim}",
+        f"  inclination  max |roll| {d['max_roll_deg']:.2f} deg, max |pitch| "
+        f"{d['max_pitch_deg']:.2f} deg, phi1 rms {d['phi1_rms_deg']:.2f} deg (two-leg support)",
+        f"  loop         {lp['rate_hz']:.1f} Hz (nominal {lp['nominal_rate_hz']:g}), "
+        f"{lp['ticks']} ticks: period p50 {lp['period_p50_s'] * ms:.3f} ms, "
+        f"p99 {lp['period_p99_s'] * ms:.3f} ms, max {lp['period_max_s'] * ms:.3f} ms",
+        f"               period error p99 {lp['period_error_p99_s'] * ms:.3f} ms "
+        f"({lp['period_error_p99_pct']:.1f} % of the period); tick work p50 "
+        f"{lp['work_p50_s'] * ms:.3f} ms, p99 {lp['work_p99_s'] * ms:.3f} ms; "
+        f"overruns {lp['overruns']}",
+        f"  frames       CAN tx {fr['can_tx']}, rx {fr['can_rx']}; joint replies missing "
+        f"{fr['joint_replies_missing']}, late {fr['joint_replies_late']}; "
+        f"sensor frames {fr.get('sensor_frames', 0)}",
+    ]
+    tel = d["telemetry"]
+    if tel is not None:
+        lines.append(
+            f"  telemetry    {tel['queued']} of {tel['ticks']} ticks published "
+            f"({tel['published']} messages), {tel['dropped']} dropped; commands "
+            f"{tel['commands_ok']} ok, {tel['commands_refused']} refused"
+        )
+    r = d["recorder"]
+    lines.append(
+        f"  mcap         {d['mcap'] or 'none'} ({r['samples']} samples, {r['messages']} "
+        f"messages, {r['dropped']} dropped)"
+    )
+    rt = d["realtime"]
+    lines.append(
+        f"  real time    {rt['scheduler']} {rt['priority']}; fifo: {rt['fifo']}; "
+        f"mlockall: {rt['mlockall']}"
+    )
+    if d["failures"]:
+        lines.append(f"  failures     {'; '.join(d['failures'])}")
+    return "\n".join(lines)
+
+
+# --------------------------------------------------------------------------- CLI
+
+_EPILOG = f"""\
+examples:
+  titan-daemon run --sim                       simulator demo: stand up, walk (Ctrl-C stops)
+  titan-daemon run --sim --duration 20         ... stop by itself after 20 s, print a summary
+  titan-daemon run --sim --set service.walk_on_start=false   stand, then: titan-daemon cmd mode walk
+  titan-daemon run --sim --sim-fault fl_knee:silent=true@6   a joint falls silent at 6 s -> damping
+  titan-daemon run --config /etc/titan-daemon/titan8.toml    the robot (what systemd runs)
+
+--config: default {DEFAULT_CONFIG_PATH} (an error when it does not exist); with --sim and no
+--config the built-in sim config, the same as configs/sim.toml (virtual CAN, sit pose, stand
+up and walk at 0.1 m/s, recordings in ./recordings).
+
+--sim-fault SPEC (repeatable, --sim only): TARGET:KEY=VALUE[,KEY=VALUE...][@START_S[+DURATION_S]]
+  TARGET   a joint (fl_hip_yaw ... rr_knee), attitude, gyro_roll, gyro_pitch, or a channel (can0..)
+  KEY      silent, frozen, drop_tx, drop_rx, corrupt, corrupt_mode, delay_s, status, or
+           bus_off=SECONDS (channel only)
+  START_S  simulator time (seconds since the daemon started) to switch it on; DURATION_S: off after
+  e.g. fl_knee:silent=true@6   attitude:frozen=true@6   can1:bus_off=0.3@6
+
+exit status: 0 stopped on request (SIGTERM, SIGINT, --duration), 1 a task failed or the stop
+timed out (damping), 2 bad config or option.
+"""
+
+
+def _cmd(args: argparse.Namespace) -> int:
+    if args.duration is not None and not args.duration > 0:
+        print("titan-daemon run: --duration must be > 0", file=sys.stderr)
+        return EXIT_CONFIG
+    if args.sim_faults and not args.sim:
+        print("titan-daemon run: --sim-fault needs --sim", file=sys.stderr)
+        return EXIT_CONFIG
+    if args.sim_faults:
+        from sim_bus.faults import parse_fault_spec
+
+        for spec in args.sim_faults:
+            try:
+                parse_fault_spec(spec)
+            except ValueError as e:
+                print(f"titan-daemon run: --sim-fault: {e}", file=sys.stderr)
+                return EXIT_CONFIG
+    cfg = resolve_config(args.config, args.overrides, args.sim)
+    if not args.sim and cfg.can.interface == "virtual":
+        print(
+            "titan-daemon run: can.interface = virtual without --sim: nothing answers on an "
+            "in-process virtual bus (use --sim, or socketcan with vcan and titan-sim)",
+            file=sys.stderr,
+        )
+    if not logging.getLogger().handlers:
+        logging.basicConfig(
+            level=logging.INFO,
+            stream=sys.stderr,
+            format="%(asctime)s %(levelname)s %(name)s: %(message)s",
+        )
+    service = Service(
+        cfg,
+        sim=args.sim,
+        sim_faults=args.sim_faults,
+        duration_s=args.duration,
+        json_summary=args.json,
+    )
+    return run_precise(service.run())
+
+
+def register(sub: Any) -> None:
+    p = sub.add_parser(
+        "run",
+        help="run the daemon (control loop, CAN, Zenoh, MCAP); --sim with the simulator",
+        description="The daemon service: the control loop at control.rate_hz over the CAN "
+        "joints and sensors, the state machine and safety (damping on faults), Zenoh "
+        "telemetry, status and commands, MCAP recording, systemd notifications. --sim starts "
+        "the MuJoCo simulator as a child process behind the same CAN drivers, in real time.",
+        epilog=_EPILOG,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument(
+        "--config",
+        metavar="PATH",
+        default=None,
+        help=f"TOML config (default: {DEFAULT_CONFIG_PATH}; with --sim: the built-in sim config)",
+    )
+    p.add_argument(
+        "--set",
+        dest="overrides",
+        metavar="KEY=VALUE",
+        action="append",
+        default=[],
+        help="override one config key, e.g. --set gait.speed_mps=0.15 (repeatable)",
+    )
+    p.add_argument("--sim", action="store_true", help="run against the simulator (a child process)")
+    p.add_argument(
+        "--duration",
+        type=float,
+        default=None,
+        metavar="S",
+        help="stop after S seconds and print a summary",
+    )
+    p.add_argument(
+        "--sim-fault",
+        dest="sim_faults",
+        action="append",
+        default=[],
+        metavar="SPEC",
+        help="inject a simulator fault (repeatable; see below)",
+    )
+    p.add_argument("--json", action="store_true", help="print the summary as one JSON object")
+    p.set_defaults(func=_cmd)
