@@ -3,54 +3,27 @@
 Each command family lives in its own module that exposes ``register(subparsers)``;
 a registered command sets ``func(args) -> int`` (the exit status). Every command
 that loads a config takes ``--config PATH`` and repeatable ``--set key=value``
-(see :func:`add_config_args`) and exits with status 2 on a bad config.
+(see :func:`titan_daemon.config.args.add_config_args`) and exits with status 2 on a bad config.
 """
 
 from __future__ import annotations
 
 import argparse
-import importlib
 import sys
 from collections.abc import Sequence
 
 from titan_daemon import __version__
-from titan_daemon.config import Config, ConfigError, load_config, reference_markdown, to_toml
+from titan_daemon.config import ConfigError, load_config, reference_markdown, to_toml
+from titan_daemon.lockstep import scenario
+from titan_daemon.paper import section2
+from titan_daemon.recording import logtools
+from titan_daemon.service import app
+from titan_daemon.telemetry import monitor
 
-# Modules that add commands; a module that is not there yet is skipped.
-COMMAND_MODULES = (
-    "titan_daemon.paper.section2",
-    "titan_daemon.lockstep.scenario",
-    "titan_daemon.service.app",
-    "titan_daemon.telemetry.monitor",
-    "titan_daemon.recording.writer",
-)
+# Modules that add commands, each with register(subparsers).
+COMMAND_MODULES = (section2, scenario, app, monitor, logtools)
 
 EXIT_CONFIG = 2
-
-
-def add_config_args(p: argparse.ArgumentParser, *, default: str | None = None) -> None:
-    p.add_argument(
-        "--config",
-        metavar="PATH",
-        default=default,
-        help="TOML config file (default: built-in TITAN-VIII defaults)"
-        if default is None
-        else f"TOML config file (default: {default})",
-    )
-    p.add_argument(
-        "--set",
-        dest="overrides",
-        metavar="KEY=VALUE",
-        action="append",
-        default=[],
-        help="override one config key, e.g. --set gait.speed_mps=0.1 (repeatable; "
-        "the value is TOML: strings may be bare, lists as [a, b])",
-    )
-
-
-def config_from_args(args: argparse.Namespace) -> Config:
-    """Load the config named by --config/--set; raises ConfigError (exit 2 in main)."""
-    return load_config(getattr(args, "config", None), getattr(args, "overrides", ()))
 
 
 def _check_config(args: argparse.Namespace) -> int:
@@ -98,20 +71,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.set_defaults(func=_check_config)
 
-    for module in optional_modules(COMMAND_MODULES):
+    for module in COMMAND_MODULES:
         module.register(sub)
     return parser
-
-
-def optional_modules(names: Sequence[str]):
-    """Import the modules that exist among ``names`` (an import error inside one of them
-    is raised, not hidden)."""
-    for name in names:
-        try:
-            yield importlib.import_module(name)
-        except ModuleNotFoundError as e:
-            if e.name != name:
-                raise
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -44,9 +44,10 @@ ALLOWED: dict[str, tuple[str, ...]] = {
         "sim_bus",
     ),
     "titan_daemon.paper": ("titan_daemon.config", "titan_daemon.control"),
-    "titan_daemon.cli": tuple(f"titan_daemon.{p}" for p in ("config", "recording"))
-    + (
+    "titan_daemon.cli": (
         "titan_daemon",
+        "titan_daemon.config",
+        "titan_daemon.recording",
         "titan_daemon.service",
         "titan_daemon.telemetry",
         "titan_daemon.lockstep",
@@ -194,7 +195,7 @@ def test_no_private_name_imported_across_modules():
 
 def test_no_python_can_internals():
     bad = []
-    for mod, path in _modules().items():
+    for path in _modules().values():
         for node in ast.walk(_tree(path)):
             if isinstance(node, ast.Attribute) and node.attr in CAN_PRIVATE:
                 bad.append(f"{path.relative_to(ROOT)}:{node.lineno}: .{node.attr}")

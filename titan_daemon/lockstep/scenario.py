@@ -588,7 +588,7 @@ def _summary(r: dict[str, Any]) -> str:
 
 
 def _cmd(args: argparse.Namespace) -> int:
-    from titan_daemon.cli import config_from_args
+    from titan_daemon.config.args import config_from_args
 
     cfg = config_from_args(args)
     if args.feedback is not None:
@@ -618,7 +618,7 @@ def _cmd(args: argparse.Namespace) -> int:
 
 
 def register(sub: Any) -> None:
-    from titan_daemon.cli import add_config_args
+    from titan_daemon.config.args import add_config_args
 
     p = sub.add_parser(
         "scenario",

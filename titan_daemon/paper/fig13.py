@@ -300,7 +300,7 @@ def write_plots(result: dict[str, Any], runs: dict[str, Any], out: Path, dpi: in
 
 
 def _cmd_fig13(args: argparse.Namespace) -> int:
-    from titan_daemon.cli import config_from_args
+    from titan_daemon.config.args import config_from_args
 
     prog = "titan-daemon paper fig13"
     if not (math.isfinite(args.phi1_deg) and 0.0 < args.phi1_deg <= 30.0):
@@ -342,7 +342,7 @@ def _cmd_fig13(args: argparse.Namespace) -> int:
 
 def register_paper(sub: Any) -> None:
     """Add ``fig13`` to the ``paper`` command's subparsers."""
-    from titan_daemon.cli import add_config_args
+    from titan_daemon.config.args import add_config_args
 
     p = sub.add_parser(
         "fig13",

@@ -5,10 +5,7 @@ Subcommands:
 ``table1``   Table I (minimum of the sum of squared acceleration) for any setting.
 ``figures``  PNG plots of Fig. 3 (trajectories), Fig. 4-6 (rho vs theta, H, T).
 
-Further subcommands (e.g. ``fig13`` for the attitude-control simulation of Sec. 3) are
-added by optional modules listed in :data:`EXTENSION_MODULES`: each exposes
-``register_paper(subparsers)`` and receives the ``paper`` command's subparsers. A listed
-module that does not exist yet is skipped.
+``fig13``    the attitude-control simulation of Sec. 3 (:mod:`titan_daemon.paper.fig13`).
 
 The math lives in :mod:`titan_daemon.control.sway`; it and matplotlib are imported
 inside the commands so that building the CLI stays cheap.
@@ -23,8 +20,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-EXTENSION_MODULES: tuple[str, ...] = ("titan_daemon.paper.fig13",)
-"""Optional modules adding ``paper`` subcommands through ``register_paper(subparsers)``."""
+from titan_daemon.paper import fig13
 
 EXIT_BAD_PARAMS = 2
 
@@ -394,7 +390,4 @@ def register(subparsers: Any) -> None:
     f.add_argument("--dpi", type=int, default=120, help="resolution (default 120)")
     f.set_defaults(func=_cmd_figures)
 
-    from titan_daemon.cli import optional_modules  # late: cli imports this module
-
-    for module in optional_modules(EXTENSION_MODULES):
-        module.register_paper(sub)
+    fig13.register_paper(sub)

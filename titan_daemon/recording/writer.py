@@ -101,7 +101,6 @@ __all__ = [
     "foxglove_log_level",
     "frame_transforms",
     "quaternion_from_rpy",
-    "register",
     "stream_topic",
 ]
 
@@ -999,10 +998,3 @@ class RecorderLogHandler(logging.Handler):
 
     def formatException(self, exc_info: Any) -> str:
         return (self.formatter or logging.Formatter()).formatException(exc_info)
-
-
-def register(subparsers: Any) -> None:
-    """Add the ``log`` command family (info, recover, plot) to the CLI."""
-    from titan_daemon.recording import logtools
-
-    logtools.register(subparsers)
