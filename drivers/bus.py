@@ -29,6 +29,11 @@ table of expected ids (with their lengths and handlers), counters and supervisio
 * Bus load: bits on the wire per second (frames sent and received, standard frame
   overhead plus worst-case bit stuffing, :func:`frame_bits`) as a percentage of the
   configured bitrate, over a sliding window.
+
+Why one module: a channel's receive path, its error-frame decoding, its counters and its
+supervision (error state, bus-off, reopen with backoff) act on the same per-channel state
+under one lock-free rule (everything on the loop thread); split, each part would reach
+into the others' fields.
 """
 
 from __future__ import annotations

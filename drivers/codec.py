@@ -1,7 +1,7 @@
 """MIT mini-cheetah actuator protocol: command, reply and special frames (both directions).
 
 Frame layout (classic CAN, standard 11-bit ids, big-endian bit packing as in the
-mini-cheetah firmware ``bgkatz/motorcontrol``; see DESIGN.md and peers.md §3):
+mini-cheetah firmware ``bgkatz/motorcontrol``; docs/can.md):
 
 * command, id = motor id, 8 bytes: ``p[16] v[12] kp[12] kd[12] t_ff[12]``
   i.e. ``[p15:8][p7:0][v11:4][v3:0|kp11:8][kp7:0][kd11:4][kd3:0|t11:8][t7:0]``
@@ -20,6 +20,10 @@ the decoder is the same, the host-side error is half a step instead of one.
 
 All values here are *motor* quantities (the joint controller's own angle, velocity and
 torque); the model-to-motor mapping (direction, offset) lives in :mod:`drivers.joint_bus`.
+
+Why one module: the scalar codec (:class:`JointCodec`) and the vectorised batches
+(:class:`JointBatch`, :class:`CommandBatch`) are two implementations of one bit layout
+that the tests check against each other and against the DBC; they change together.
 """
 
 from __future__ import annotations

@@ -25,6 +25,10 @@ same results.
 
 Real time (``titan-sim``): :meth:`run_realtime` steps the physics against the
 monotonic clock and answers each command as it arrives.
+
+Why one module: :class:`SimRobot` is one object (the plant, its emulated joint and
+sensor nodes, their watchdogs, faults and timing) whose methods share the frame queues
+and the plant state of one lockstep step.
 """
 
 from __future__ import annotations

@@ -33,7 +33,8 @@ from mcap.writer import CompressionType, Writer
 
 from titan_daemon.config import Config
 from titan_daemon.recording import writer as rec_mod
-from titan_daemon.recording.writer import Recorder, frame_transforms
+from titan_daemon.recording.foxglove import frame_transforms
+from titan_daemon.recording.writer import Recorder
 from titan_daemon.runtime import streams as streams_mod
 from titan_daemon.runtime.streams import STREAMS, example_payload, schema_of
 

@@ -14,16 +14,16 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from titan_daemon.config import ConfigError, GaitConfig, ZenohConfig, load_config
-from titan_daemon.telemetry.server import (
+from titan_daemon.telemetry.commands import (
     FEEDBACK_METHODS,
     MODES,
     Command,
     CommandLimits,
     CommandRefused,
     RateLimiter,
-    TelemetryServer,
     parse_command,
 )
+from titan_daemon.telemetry.server import TelemetryServer
 
 LIMITS = CommandLimits.from_gait_config()
 

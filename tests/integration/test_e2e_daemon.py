@@ -23,7 +23,7 @@ import pytest
 import zenoh
 
 from titan_daemon.runtime.streams import STREAMS
-from titan_daemon.telemetry.server import KeySpace, client_config
+from titan_daemon.telemetry.session import KeySpace, client_config
 
 pytestmark = [pytest.mark.slow]
 

@@ -28,16 +28,14 @@ from titan_daemon.cli import main
 from titan_daemon.config import LEGS, Config, to_dict
 from titan_daemon.recording import logtools
 from titan_daemon.recording import writer as recorder
-from titan_daemon.recording.writer import (
+from titan_daemon.recording.foxglove import (
     LOG_TOPIC,
     TF_TOPIC,
-    Recorder,
-    RecorderError,
-    RecorderLogHandler,
     frame_transforms,
     quaternion_from_rpy,
     stream_topic,
 )
+from titan_daemon.recording.writer import Recorder, RecorderError, RecorderLogHandler
 from titan_daemon.runtime import streams
 from titan_daemon.runtime.streams import SCHEMA_VERSION, STREAMS, example_payload, schema_of
 

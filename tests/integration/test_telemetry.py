@@ -20,10 +20,9 @@ import zenoh
 
 from titan_daemon.config import Config, ConfigError, ZenohConfig, load_config
 from titan_daemon.runtime.streams import SCHEMA_VERSION, STREAMS, encode_json, example_payload
-from titan_daemon.telemetry.server import (
-    STATUS_SCHEMA,
+from titan_daemon.telemetry.server import STATUS_SCHEMA, TelemetryServer
+from titan_daemon.telemetry.session import (
     KeySpace,
-    TelemetryServer,
     client_config,
     is_loopback_endpoint,
     session_config,

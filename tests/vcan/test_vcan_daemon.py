@@ -29,7 +29,7 @@ import zenoh
 
 from titan_daemon.config import to_toml
 from titan_daemon.runtime.streams import STREAMS
-from titan_daemon.telemetry.server import KeySpace, client_config
+from titan_daemon.telemetry.session import KeySpace, client_config
 
 pytestmark = [pytest.mark.vcan, pytest.mark.slow]
 

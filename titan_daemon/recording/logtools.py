@@ -54,7 +54,7 @@ from mcap.stream_reader import breakup_chunk
 from mcap.writer import CompressionType, Writer
 
 from titan_daemon import __version__
-from titan_daemon.recording.writer import LOG_TOPIC, TF_TOPIC, stream_topic
+from titan_daemon.recording.foxglove import LOG_TOPIC, TF_TOPIC, stream_topic
 from titan_daemon.runtime.streams import STREAMS
 
 __all__ = [

@@ -39,7 +39,8 @@ from pathlib import Path
 from typing import Any
 
 from titan_daemon.config import Config
-from titan_daemon.recording.writer import RecorderError, encode_json, foxglove_log_level
+from titan_daemon.recording.foxglove import foxglove_log_level
+from titan_daemon.recording.writer import RecorderError, encode_json
 
 __all__ = ["RecorderProcess", "main"]
 

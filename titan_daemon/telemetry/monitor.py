@@ -24,7 +24,7 @@ from typing import Any, TextIO
 
 from titan_daemon.config import Config, ConfigError
 from titan_daemon.runtime.streams import STREAMS
-from titan_daemon.telemetry.server import DEFAULT_ENDPOINT, KeySpace, client_config
+from titan_daemon.telemetry.session import DEFAULT_ENDPOINT, KeySpace, client_config
 
 EXIT_OK, EXIT_REFUSED, EXIT_USAGE, EXIT_NO_REPLY = 0, 1, 2, 3
 CMD_VERBS = ("mode", "estop", "gait", "status")

@@ -1,0 +1,214 @@
+"""Commands over Zenoh: the verbs, their argument ranges and the parser that turns a
+query payload into a :class:`Command` or a :class:`CommandRefused` with its reason; the
+rate limiter."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import threading
+import time
+from collections.abc import Awaitable, Callable, Mapping
+from dataclasses import dataclass
+from typing import Any, Protocol
+
+from titan_daemon.config import GaitConfig
+
+COMMAND_VERBS = ("mode", "estop", "gait")
+MODES = ("stand", "walk", "stop", "sit", "disable", "reset")
+FEEDBACK_METHODS = ("none", "a", "b", "c", "d", "bc")
+"""Attitude feedback of the paper (Sec. 3): none, one of the methods a-d, or b + c."""
+GAIT_NUMBERS = ("speed_mps", "duty_factor", "cycle_s")
+MAX_COMMAND_BYTES = 4096
+
+# --------------------------------------------------------------------------- commands
+
+
+@dataclass(frozen=True)
+class Range:
+    """A closed or half-open numeric interval (the ``min``/``max`` metadata of a config key)."""
+
+    lo: float | None
+    hi: float | None
+    lo_exclusive: bool = False
+    hi_exclusive: bool = False
+
+    def __contains__(self, x: float) -> bool:
+        if self.lo is not None and (x < self.lo or (self.lo_exclusive and x == self.lo)):
+            return False
+        return not (self.hi is not None and (x > self.hi or (self.hi_exclusive and x == self.hi)))
+
+    def __str__(self) -> str:
+        lb = "(" if self.lo_exclusive else "["
+        ub = ")" if self.hi_exclusive else "]"
+        lo = "-inf" if self.lo is None else f"{self.lo:g}"
+        hi = "inf" if self.hi is None else f"{self.hi:g}"
+        return f"{lb}{lo}, {hi}{ub}"
+
+
+@dataclass(frozen=True)
+class CommandLimits:
+    """What a ``gait`` command may ask for. The ranges are those of the gait config keys
+    (:class:`GaitConfig` field metadata): one source of truth."""
+
+    speed_mps: Range
+    duty_factor: Range
+    cycle_s: Range
+    feedback: tuple[str, ...] = FEEDBACK_METHODS
+
+    @classmethod
+    def from_gait_config(cls) -> CommandLimits:
+        ranges = {}
+        for f in dataclasses.fields(GaitConfig):
+            if f.name in GAIT_NUMBERS:
+                m = f.metadata
+                ranges[f.name] = Range(
+                    m.get("min"), m.get("max"), m.get("min_exclusive"), m.get("max_exclusive")
+                )
+        return cls(**ranges)
+
+
+@dataclass(frozen=True)
+class Command:
+    """A validated command: ``verb`` and its normalised arguments (``mode``:
+    ``{"mode": str}``; ``gait``: a non-empty subset of speed_mps, duty_factor, cycle_s
+    (floats) and feedback (str); ``estop``: ``{}``)."""
+
+    verb: str
+    args: Mapping[str, Any]
+    ok = True
+
+
+@dataclass(frozen=True)
+class CommandRefused:
+    """Why a command was refused (the ``error`` of the reply)."""
+
+    error: str
+    ok = False
+
+    def reply(self) -> dict[str, Any]:
+        return {"ok": False, "error": self.error}
+
+
+def _reject_constant(name: str) -> float:
+    raise ValueError(f"{name} is not a number JSON allows")
+
+
+def _unique_object(pairs: list[tuple[str, Any]]) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for k, v in pairs:
+        if k in out:
+            raise ValueError(f"duplicate key {k!r}")
+        out[k] = v
+    return out
+
+
+def _is_number(x: Any) -> bool:
+    return isinstance(x, (int, float)) and not isinstance(x, bool)
+
+
+def parse_command(
+    verb: str, payload: bytes | str | None, limits: CommandLimits
+) -> Command | CommandRefused:
+    """Validate one command; pure (no I/O, no state). ``payload`` is the query payload
+    (None or empty when the query had none). Returns a :class:`Command` or the
+    :class:`CommandRefused` reason."""
+    if verb not in COMMAND_VERBS:
+        return CommandRefused(f"unknown verb {verb!r}; verbs: {', '.join(COMMAND_VERBS)}")
+    if verb == "estop":  # any payload: an e-stop must never be refused for its form
+        return Command("estop", {})
+    example = (
+        '{"mode": "walk"}'
+        if verb == "mode"
+        else '{"speed_mps": 0.1, "duty_factor": 0.5, "cycle_s": 1.0, "feedback": "bc"}'
+    )
+    if not payload:
+        return CommandRefused(f"{verb} needs a JSON object payload, e.g. {example}")
+    if len(payload) > MAX_COMMAND_BYTES:
+        return CommandRefused(f"payload of {len(payload)} bytes exceeds {MAX_COMMAND_BYTES}")
+    try:
+        text = payload.decode("utf-8") if isinstance(payload, bytes) else payload
+        body = json.loads(text, parse_constant=_reject_constant, object_pairs_hook=_unique_object)
+    except UnicodeDecodeError:
+        return CommandRefused("payload is not UTF-8 text")
+    except ValueError as e:  # JSONDecodeError is a ValueError
+        return CommandRefused(f"bad JSON: {e}")
+    if not isinstance(body, dict):
+        return CommandRefused(f"{verb} payload must be a JSON object, e.g. {example}")
+    if verb == "mode":
+        extra = sorted(set(body) - {"mode"})
+        if extra:
+            return CommandRefused(f"mode takes only the key 'mode', not {extra}")
+        mode = body.get("mode")
+        if not isinstance(mode, str):
+            return CommandRefused(
+                f"mode must be a string, one of {', '.join(MODES)} (got {json.dumps(mode)})"
+            )
+        if mode not in MODES:
+            return CommandRefused(f"unknown mode {mode!r}; modes: {', '.join(MODES)}")
+        return Command("mode", {"mode": mode})
+    # gait
+    allowed = (*GAIT_NUMBERS, "feedback")
+    extra = sorted(set(body) - set(allowed))
+    if extra:
+        return CommandRefused(f"gait does not take {extra}; keys: {', '.join(allowed)}")
+    if not body:
+        return CommandRefused(f"gait needs at least one of {', '.join(allowed)}")
+    args: dict[str, Any] = {}
+    for name in GAIT_NUMBERS:
+        if name not in body:
+            continue
+        x = body[name]
+        rng: Range = getattr(limits, name)
+        if not _is_number(x) or not math.isfinite(x):
+            return CommandRefused(f"{name} must be a number in {rng} (got {json.dumps(x)})")
+        if x not in rng:
+            return CommandRefused(f"{name} = {x:g} is out of the limits {rng}")
+        args[name] = float(x)
+    if "feedback" in body:
+        fb = body["feedback"]
+        if not isinstance(fb, str) or fb not in limits.feedback:
+            return CommandRefused(
+                f"feedback must be one of {', '.join(limits.feedback)} (got {json.dumps(fb)})"
+            )
+        args["feedback"] = fb
+    return Command("gait", args)
+
+
+class RateLimiter:
+    """Token bucket: ``rate_hz`` tokens per second, at most ``burst`` stored. Thread-safe;
+    ``clock`` is injectable for tests (seconds, monotonic)."""
+
+    def __init__(
+        self, rate_hz: float, burst: int, clock: Callable[[], float] = time.monotonic
+    ) -> None:
+        if rate_hz <= 0 or burst < 1:
+            raise ValueError("rate_hz must be > 0 and burst >= 1")
+        self.rate_hz, self.burst, self._clock = float(rate_hz), int(burst), clock
+        self._tokens = float(burst)
+        self._last = clock()
+        self._lock = threading.Lock()
+
+    def allow(self) -> bool:
+        with self._lock:
+            now = self._clock()
+            self._tokens = min(self.burst, self._tokens + (now - self._last) * self.rate_hz)
+            self._last = now
+            if self._tokens >= 1.0:
+                self._tokens -= 1.0
+                return True
+            return False
+
+
+class CommandHandler(Protocol):
+    """Implemented by the service. Called on the asyncio loop (when the server has one)
+    with a validated command: ``verb`` in :data:`COMMAND_VERBS` and the normalised
+    arguments of :class:`Command`. Returns ``{"ok": True, ...}`` (a command asking for the
+    state the robot is already in is acknowledged this way) or ``{"ok": False, "error":
+    "<why>"}`` for commands its current state does not allow; it applies all of a command
+    or nothing. May return an awaitable of that dict. It must not block the loop."""
+
+    def handle_command(
+        self, verb: str, payload: dict[str, Any]
+    ) -> dict[str, Any] | Awaitable[dict[str, Any]]: ...
