@@ -119,10 +119,10 @@ def test_range_check_accepts_exactly_the_documented_interval(x):
         assert 0.5 <= cfg.gait.duty_factor <= 0.75
 
 
-def test_every_key_is_documented_in_the_readme():
-    readme = (ROOT / "README.md").read_text()
-    missing = [k for k, _, _, doc in iter_keys() if f"`{k}`" not in readme or not doc]
-    assert not missing, f"keys missing from README.md's config reference: {missing}"
+def test_every_key_is_documented_in_the_config_reference():
+    reference = (ROOT / "docs" / "configuration.md").read_text()
+    missing = [k for k, _, _, doc in iter_keys() if f"`{k}`" not in reference or not doc]
+    assert not missing, f"keys missing from docs/configuration.md's reference: {missing}"
 
 
 def test_check_config_prints_resolved_config_and_exits_0(capsys):
@@ -145,9 +145,9 @@ def test_check_config_exit_2_as_a_process(tmp_path):
     assert "one of 'socketcan', 'virtual'" in r.stderr
 
 
-def test_readme_reference_is_the_generated_one():
+def test_config_reference_is_the_generated_one():
     from titan_daemon.config import reference_markdown
 
-    readme = (ROOT / "README.md").read_text()
-    block = readme.split("<!-- KEYS:BEGIN -->\n", 1)[1].split("<!-- KEYS:END -->", 1)[0]
-    assert block == reference_markdown(), "run: titan-daemon check-config --keys, paste into README"
+    reference = (ROOT / "docs" / "configuration.md").read_text()
+    block = reference.split("<!-- KEYS:BEGIN -->\n", 1)[1].split("<!-- KEYS:END -->", 1)[0]
+    assert block == reference_markdown(), "stale: run scripts/gen-config-reference"
