@@ -1,15 +1,15 @@
 """``titan-sim bench``: lockstep plant + nodes + bus with a trivial stand controller.
 
-The controller side is what a real one does per tick, on stock python-can ``virtual``
-buses: encode twelve MIT commands holding the stance (the drivers' batched codec, as
-JointBus does), send them, ``sim.advance(period)``, receive and decode every reply and
-sensor frame. The simulator answers a period's twelve commands in one vectorised step
-(``SimRobot.batched`` counts those periods). Reported:
+The controller side is what a real one does per tick, on python-can buses of the
+``titan-virtual`` interface: encode twelve MIT commands holding the stance (the
+drivers' batched codec, as JointBus does), send them, ``sim.advance(period)``, receive
+and decode every reply and sensor frame. The simulator answers a period's twelve
+commands in one vectorised step (``SimRobot.batched`` counts those periods). Reported:
 
 * real-time factor of the closed loop and of the simulator alone (plant + nodes + bus);
 * cost per control period, split into physics (``mj_step``), node emulation (frame
-  handling, codecs, faults, sensors) and bus (python-can queues on the simulator's
-  side), plus the controller side's own cost;
+  handling, codecs, faults, sensors) and bus (the in-process channel's queues on the
+  simulator's side), plus the controller side's own cost;
 * the baseline measured in the same run: the bare ``mj_step`` rate of the same model
   in the same stance, i.e. the real-time factor of physics with nothing around it.
 """

@@ -1,30 +1,30 @@
-"""The simulator's end of each CAN channel (python-can), with a fast path for ``virtual``.
+"""The simulator's end of each CAN channel (python-can), with a batch path in process.
 
-On python-can's ``virtual`` interface a sent frame is copied into every other bus
-object's receive queue synchronously, inside ``send()``. So in lockstep the frames a
-controller sent before calling :meth:`sim_bus.robot.SimRobot.advance` are already in
-the simulator's queue, and the simulator's replies are in the controller's queue
-when ``advance()`` returns: no thread, no timing, fully deterministic.
-
-The stock ``VirtualBus.send`` deep-copies the message for every receiver and takes
-the receiver's lock per frame (about 6 us per frame); :class:`SimEnd` builds each
-receiver's message directly (same fields, same queues as ``VirtualBus.send``) and
-hands a batch over under one lock (waking a receiver only if one waits), and drains
-its own queue in one lock. Every frame still crosses python-can's virtual channel, in
-order; other interfaces (socketcan) use plain ``send``/``recv``.
+In process (config interface ``virtual``) the ends are this project's python-can
+interface ``titan-virtual`` (:mod:`sim_bus.vbus`): a frame sent is in every other end's
+receive queue when ``send()`` returns, so lockstep needs no thread and no timing. The
+simulator hands its frames over in one batch per channel and period
+(:meth:`SimEnd.deliver`, one lock per receiver) and takes its received frames in one
+(:meth:`SimEnd.drain`); each frame is built directly as the received message (the fields
+``can.Message`` sets, without its argument handling), since this runs for every frame.
+Every frame still crosses the channel, in order. Other interfaces (socketcan, titan-ipc)
+use plain ``send``/``recv``.
 """
 
 from __future__ import annotations
 
 import itertools
 import os
-import queue
 from collections.abc import Sequence
 
 import can
-from can.interfaces.virtual import VirtualBus
 
-__all__ = ["SimEnd", "open_ends", "put_unbounded", "unique_virtual_channels"]
+from .vbus import VIRTUAL_INTERFACE, RxQueue, VirtualEnd
+
+__all__ = ["IN_PROCESS", "SimEnd", "open_ends", "put_unbounded", "unique_virtual_channels"]
+
+IN_PROCESS = frozenset({"virtual", VIRTUAL_INTERFACE})
+"""Interface names that mean the in-process channels of :mod:`sim_bus.vbus`."""
 
 _instances = itertools.count()
 _Message = can.Message
@@ -51,7 +51,7 @@ class SimEnd:
         self.name = name
         self.bus = bus
         self.channel = channel
-        self._virtual = isinstance(bus, VirtualBus)
+        self._virtual = isinstance(bus, VirtualEnd)
         self.send_errors = 0
         self.recv_errors = 0
         self._out: list[can.Message] = []
@@ -59,17 +59,7 @@ class SimEnd:
     def drain(self) -> list[can.Message]:
         bus = self.bus
         if self._virtual:
-            q = bus.queue
-            with q.mutex:
-                if not q.queue:
-                    return []
-                msgs = list(q.queue)
-                q.queue.clear()
-                if q.maxsize > 0:  # a sender may wait for room
-                    q.not_full.notify_all()
-            if bus.filters:
-                msgs = [m for m in msgs if bus._matches_filters(m)]
-            return msgs
+            return bus.drain()
         out = []
         while True:
             try:
@@ -85,7 +75,7 @@ class SimEnd:
     def send(
         self, arbitration_id: int, data: bytes, timestamp: float, *, error_frame: bool = False
     ) -> bool:
-        """Transmit one frame. On ``virtual`` the frame is queued for :meth:`deliver`
+        """Transmit one frame. In process the frame is queued for :meth:`deliver`
         (one lock per receiver and batch); elsewhere it is sent at once."""
         if self._virtual:
             self._out.append(
@@ -145,29 +135,14 @@ class SimEnd:
         return sent
 
     def deliver(self) -> int:
-        """Put the frames queued by :meth:`send` into every other virtual bus's receive
-        queue (as ``VirtualBus.send`` does). Returns the number of frames that some
-        receiver could not take (its bounded queue was full)."""
+        """Hand the frames queued by :meth:`send` to every other end of the channel (one
+        batch each). Returns the number of frames some receiver refused (its bounded
+        queue was full), also counted in send_errors."""
         out = self._out
         if not out:
             return 0
         self._out = []
-        own = self.bus.queue
-        lost = 0
-        first = True
-        for q in self.bus.channel:
-            if q is own:
-                continue
-            msgs = out if first else [_copy(m) for m in out]
-            first = False
-            if q.maxsize > 0:
-                for m in msgs:
-                    try:
-                        q.put_nowait(m)
-                    except queue.Full:
-                        lost += 1
-                continue
-            put_unbounded(q, msgs)
+        lost = self.bus.send_batch(out)
         self.send_errors += lost
         return lost
 
@@ -181,22 +156,17 @@ class SimEnd:
         self.bus.shutdown()
 
 
-def put_unbounded(q: queue.Queue, msgs: list[can.Message]) -> None:
-    """Append msgs to an unbounded receive queue of a virtual bus under one lock, waking a
-    receiver only if one waits in ``get()`` (what ``put_nowait`` per frame does, cheaper)."""
-    with q.mutex:
-        q.queue.extend(msgs)
-        q.unfinished_tasks += len(msgs)
-        # Condition.notify costs about a microsecond even with nobody waiting (a lockstep
-        # receiver polls); skip it when CPython's list of waiters is there and empty
-        if getattr(q.not_empty, "_waiters", True):
-            q.not_empty.notify(len(msgs))
+def put_unbounded(q: RxQueue, msgs: list[can.Message]) -> None:
+    """Append msgs to the receive queue of an in-process end under one lock (waking its
+    reader only if one waits); the queue of a ``titan-virtual`` bus is unbounded unless
+    it was opened with ``rx_queue_size``."""
+    q.put(msgs)
 
 
 def _rx_message(
     timestamp: float, arbitration_id: int, data: bytes, channel: str, error_frame: bool = False
 ) -> can.Message:
-    """The message a virtual bus receiver gets: what ``can.Message(timestamp=...,
+    """The message an in-process receiver gets: what ``can.Message(timestamp=...,
     arbitration_id=..., is_extended_id=False, is_error_frame=..., channel=..., data=...)``
     builds (is_rx True, dlc = len(data), data a bytearray), without its argument
     handling: a third of the cost, and this runs for every frame the simulator sends."""
@@ -216,30 +186,20 @@ def _rx_message(
     return m
 
 
-def _copy(m: can.Message) -> can.Message:
-    return can.Message(
-        timestamp=m.timestamp,
-        arbitration_id=m.arbitration_id,
-        is_extended_id=m.is_extended_id,
-        is_error_frame=m.is_error_frame,
-        data=m.data,
-        channel=m.channel,
-        is_rx=True,
-    )
-
-
 def open_ends(
     interface: str, mapping: dict[str, str], filters: dict[str, list[dict]] | None = None
 ) -> list[SimEnd]:
-    """Open one python-can bus per config channel (``mapping``: config name -> channel).
-    ``filters`` (per config name) are python-can filters for the received frames."""
+    """Open one python-can bus per config channel (``mapping``: config name -> channel);
+    ``virtual`` opens ``titan-virtual`` ends. ``filters`` (per config name) are python-can
+    filters for the received frames."""
     ends = []
     try:
         for name, channel in mapping.items():
             kw: dict = {"interface": interface, "channel": channel, "ignore_config": True}
             if filters and filters.get(name):
                 kw["can_filters"] = filters[name]
-            if interface == "virtual":
+            if interface in IN_PROCESS:
+                kw["interface"] = VIRTUAL_INTERFACE
                 kw["preserve_timestamps"] = True
             ends.append(SimEnd(name, can.Bus(**kw), channel))
     except Exception:

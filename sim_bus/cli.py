@@ -109,8 +109,8 @@ def build_parser() -> argparse.ArgumentParser:
     b = sub.add_parser(
         "bench",
         help="benchmark the lockstep simulator",
-        description="Lockstep plant + emulated nodes + python-can virtual bus with a trivial "
-        "stand controller. Reports the real-time factor and the cost per control period "
+        description="Lockstep plant + emulated nodes + in-process CAN (titan-virtual) with a "
+        "trivial stand controller. Reports the real-time factor and the cost per control period "
         "(physics, node emulation, bus, controller side) next to the bare mj_step rate of the "
         "same model measured in the same run.",
     )

@@ -1,9 +1,10 @@
 """SimRobot: the plant behind emulated CAN nodes, in lockstep or in real time.
 
-Lockstep (scenario mode, python-can ``virtual``)::
+Lockstep (scenario mode, in-process channels: interface ``virtual``, whose ends are
+the python-can interface ``titan-virtual`` of :mod:`sim_bus.vbus`)::
 
     sim = SimRobot(cfg)                          # unique virtual channels per instance
-    bus = sim.open_host_bus("can0")              # or can.Bus(interface="virtual",
+    bus = sim.open_host_bus("can0")              # or can.Bus(interface="titan-virtual",
                                                  #   channel=sim.bus_channels["can0"])
     ... controller sends its command frames on its buses ...
     sim.advance(0.002)                           # exactly one control period
@@ -47,7 +48,7 @@ from drivers.codec import COMMAND_DLC
 from titan_daemon.config import Config
 
 from . import StopRequest
-from .canbus import SimEnd, open_ends, unique_virtual_channels
+from .canbus import IN_PROCESS, SimEnd, open_ends, unique_virtual_channels
 from .faults import (
     CAN_ERR_BUSOFF,
     CAN_ERR_CRTL,
@@ -57,6 +58,7 @@ from .faults import (
 )
 from .nodes import JointGroup, JointNode, SensorNode
 from .plant import Plant, PlantTruth, quat_to_rpy, rpy_of_quat
+from .vbus import VIRTUAL_INTERFACE
 
 __all__ = ["SimRobot"]
 
@@ -70,8 +72,10 @@ class SimRobot:
 
     ``interface``/``channels``: python-can interface and the channel names to open, one
     per ``cfg.can.channels`` entry in that order (default for ``virtual``: fresh unique
-    names). ``profile``: accumulate the time spent in physics, node emulation and bus
-    I/O (see :attr:`profile`), for the benchmark.
+    names). ``virtual`` (or ``titan-virtual``) is the in-process channel of
+    :mod:`sim_bus.vbus`: a host opens its ends with :meth:`open_host_bus`, not with
+    python-can's own ``virtual``. ``profile``: accumulate the time spent in physics, node
+    emulation and bus I/O (see :attr:`profile`), for the benchmark.
     """
 
     def __init__(
@@ -86,7 +90,7 @@ class SimRobot:
         sim = cfg.sim
         names = list(cfg.can.channels)
         if channels is None:
-            if interface != "virtual":
+            if interface not in IN_PROCESS:
                 raise ValueError(f"interface {interface!r} needs explicit channel names")
             mapping = unique_virtual_channels(names)
         else:
@@ -134,7 +138,7 @@ class SimRobot:
             n: [{"can_id": i, "can_mask": 0x7FF, "extended": False} for i in table]
             for n, table in self._dispatch.items()
         }
-        self._ends = open_ends(interface, mapping, filters if interface != "virtual" else None)
+        self._ends = open_ends(interface, mapping, None if interface in IN_PROCESS else filters)
         self._end = {e.name: e for e in self._ends}
         # sensors
         self._sample_period_s = 1.0 / sim.sensor_rate_hz
@@ -209,11 +213,15 @@ class SimRobot:
 
     def open_host_bus(self, channel: str, **kwargs) -> can.BusABC:
         """A python-can bus for the controller side of a config channel (caller shuts it
-        down). Only for the virtual interface; other interfaces are opened by name."""
-        if self.interface != "virtual":
+        down): a ``titan-virtual`` end, opened by interface name. Only for the in-process
+        interface; the ends of other interfaces are opened by name."""
+        if self.interface not in IN_PROCESS:
             raise ValueError("open_host_bus is for the virtual interface")
         return can.Bus(
-            interface="virtual", channel=self.bus_channels[channel], ignore_config=True, **kwargs
+            interface=VIRTUAL_INTERFACE,
+            channel=self.bus_channels[channel],
+            ignore_config=True,
+            **kwargs,
         )
 
     def advance(self, dt_s: float) -> None:

@@ -149,13 +149,15 @@ def _renamed(cfg, names):
 @pytest.mark.timeout(30)
 async def test_the_drivers_run_the_robot_through_the_real_time_simulator():
     """The daemon's own drivers (BusManager, JointBus, SensorReader) cannot tell the
-    simulator from the robot: enable, stand by PD for 100 cycles, fresh sensors."""
+    simulator from the robot: enable, stand by PD for 100 cycles, fresh sensors. Their
+    buses are the drivers' own ``can.Bus`` by interface name, on the in-process channels."""
     import asyncio
 
-    from drivers.bus import BusManager
+    from drivers.bus import BusManager, default_bus_factory
     from drivers.joint_bus import JointBus, JointTarget
     from drivers.sensors import SensorReader
     from sim_bus.canbus import unique_virtual_channels
+    from sim_bus.vbus import VIRTUAL_INTERFACE
 
     base = load_config(None, [])
     cfg = _renamed(base, list(unique_virtual_channels(base.can.channels).values()))
@@ -166,7 +168,11 @@ async def test_the_drivers_run_the_robot_through_the_real_time_simulator():
     try:
         r = cfg.robot
         q0 = sim.plant.stance_q(r.foot_x_m, r.foot_y_m, r.body_height_m)
-        async with BusManager(cfg.can) as buses:
+
+        def factory(_interface, channel, filters):
+            return default_bus_factory(VIRTUAL_INTERFACE, channel, filters)
+
+        async with BusManager(cfg.can, bus_factory=factory) as buses:
             joints = JointBus(cfg, buses)
             reader = SensorReader(cfg.sensors)
             reader.attach(buses)
