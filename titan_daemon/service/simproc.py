@@ -17,7 +17,8 @@ the drivers' Notifier reads it on the asyncio loop exactly as it reads SocketCAN
 robot, and a full socket buffer raises "Transmit buffer full" like ENOBUFS. The other
 ends are inherited by the child, ``python -m titan_daemon.service.simproc``, which runs
 ``SimRobot(cfg, interface="titan-ipc", channels=["fd:N", ...]).run_realtime`` (the
-interface name is registered with python-can in the child).
+interface name is registered with python-can by the package's ``can.interface`` entry
+point).
 
 Child protocol: the resolved config as TOML on stdin; fault specs as arguments
 (``--fault``, ``sim_bus.faults.parse_fault_spec``; times are simulator seconds since the
@@ -48,7 +49,7 @@ from typing import Any
 
 import can
 
-__all__ = ["IPC_INTERFACE", "IpcCanBus", "SimProcess", "main", "register_interface"]
+__all__ = ["IPC_INTERFACE", "IpcCanBus", "SimProcess", "main"]
 
 IPC_INTERFACE = "titan-ipc"
 _FRAME = struct.Struct("<IB3x8sd")  # can_id | flags, dlc, pad, data, timestamp
@@ -100,7 +101,9 @@ class IpcCanBus(can.BusABC):
 
     ``channel``: ``"fd:N"``, an open socket descriptor this bus takes over (and closes on
     :meth:`shutdown`). Never blocks on send: a full buffer raises
-    :class:`can.CanOperationError` "Transmit buffer full" (errno ENOBUFS).
+    :class:`can.CanOperationError` "Transmit buffer full" (errno ENOBUFS). Filters are
+    python-can's, applied by :meth:`can.BusABC.recv`. Opened by name as
+    ``can.Bus(interface="titan-ipc", channel="fd:N")`` (the package's entry point).
     """
 
     def __init__(self, channel: Any, can_filters: Any = None, **kwargs: Any) -> None:
@@ -125,7 +128,7 @@ class IpcCanBus(can.BusABC):
             except BlockingIOError:
                 left = None if deadline is None else deadline - time.monotonic()
                 if left is not None and left <= 0:
-                    return None, True
+                    return None, False
                 select.select([sock], [], [], left)
                 continue
             except OSError as e:
@@ -133,10 +136,10 @@ class IpcCanBus(can.BusABC):
             if not buf:
                 raise can.CanOperationError("titan-ipc: the other end closed", errno.ENETDOWN)
             msg = decode_frame(buf, self._channel)
-            if msg is not None and self._matches_filters(msg):
-                return msg, True
+            if msg is not None:
+                return msg, False  # BusABC.recv applies the filters
             if deadline is not None and deadline <= time.monotonic():
-                return None, True
+                return None, False
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
         try:
@@ -150,19 +153,6 @@ class IpcCanBus(can.BusABC):
         super().shutdown()
         with contextlib.suppress(OSError):
             self._sock.close()
-
-
-def register_interface() -> None:
-    """Make ``can.Bus(interface="titan-ipc", channel="fd:N")`` work in this process
-    (python-can's registry; an entry point of the package would do the same)."""
-    import can.interfaces
-    import can.util
-
-    can.interfaces.BACKENDS.setdefault(IPC_INTERFACE, (__name__, "IpcCanBus"))
-    for mod in (can.interfaces, can.util):
-        valid = getattr(mod, "VALID_INTERFACES", None)
-        if valid is not None and IPC_INTERFACE not in valid:
-            mod.VALID_INTERFACES = frozenset(valid | {IPC_INTERFACE})
 
 
 # --------------------------------------------------------------------------- parent side
@@ -311,7 +301,6 @@ def main(argv: Sequence[str] | None = None) -> int:
         sys.stdout.write(json.dumps(obj) + "\n")
         sys.stdout.flush()
 
-    register_interface()
     try:
         cfg = parse_config(tomllib.loads(sys.stdin.read()), "daemon config")
         fds = [int(x) for x in args.fds.split(",")]
