@@ -9,6 +9,8 @@
 * :mod:`drivers.joint_bus` - :class:`JointBus`: ``cycle(targets, timeout)``, enable,
   disable, per-joint counters.
 * :mod:`drivers.dbc` - :func:`generate_dbc`, the DBC text of a config.
+* :mod:`drivers.robot_buses` - :class:`RobotBuses`: BusManager, JointBus and SensorReader
+  wired for one config.
 """
 
 from .bus import BusManager, CanChannel, DriverEvent, EventLog, decode_error_frame, frame_bits
@@ -27,6 +29,7 @@ from .codec import (
 )
 from .dbc import generate_dbc
 from .joint_bus import CycleResult, JointBus, JointState, JointTarget, SequenceResult
+from .robot_buses import RobotBuses
 from .sensors import (
     AttitudeFrame,
     GyroFrame,
@@ -57,6 +60,7 @@ __all__ = [
     "MitReply",
     "NonFiniteTargetError",
     "Ranges",
+    "RobotBuses",
     "SensorReader",
     "SensorSnapshot",
     "SequenceResult",
