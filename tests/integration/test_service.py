@@ -18,15 +18,23 @@ import can
 import numpy as np
 import pytest
 
+import titan_daemon.config
 from drivers.joint_bus import JointState
 from drivers.sensors import AttitudeSample, GyroSample, SensorReading, SensorSnapshot
 from titan_daemon.cli import main
-from titan_daemon.config import JOINTS_PER_LEG, LEGS, Config, ConfigError, load_config
+from titan_daemon.config import (
+    JOINTS_PER_LEG,
+    LEGS,
+    SIM_CONFIG_PATH,
+    Config,
+    ConfigError,
+    load_config,
+)
 from titan_daemon.control.trot import TrotController
 from titan_daemon.runtime.core import ControlCore, feedback_factory
 from titan_daemon.runtime.statemachine import State
 from titan_daemon.runtime.streams import SCHEMAS, STREAMS
-from titan_daemon.service.app import SIM_DEFAULTS, Service, resolve_config, sim_config
+from titan_daemon.service.app import Service, resolve_config, sim_config
 from titan_daemon.service.simproc import IpcCanBus, decode_frame, encode_frame
 from titan_daemon.service.timing import LoopTiming, percentile_from_histogram
 
@@ -89,11 +97,22 @@ def standing_core(cfg: Config | None = None) -> tuple[ControlCore, float]:
 # --------------------------------------------------------------------------- config
 
 
-def test_sim_toml_is_the_built_in_sim_config():
-    assert load_config(ROOT / "configs" / "sim.toml") == sim_config()
+def test_the_sim_config_ships_in_the_package_and_is_what_run_sim_loads():
+    # one file, package data (pyproject's package-data names it), loaded by run --sim
+    assert SIM_CONFIG_PATH.is_file()
+    assert SIM_CONFIG_PATH.parent == Path(titan_daemon.config.__file__).parent
+    assert not (ROOT / "configs" / "sim.toml").exists()
+    assert load_config(SIM_CONFIG_PATH) == sim_config()
+    assert resolve_config(None, [], True) == sim_config()
     cfg = sim_config()
     assert cfg.can.interface == "virtual" and cfg.service.stand_on_start
-    assert SIM_DEFAULTS["service"]["walk_on_start"] is True
+    assert cfg.service.walk_on_start is True
+    assert cfg != Config()  # it does change the defaults
+
+
+def test_a_bad_sim_override_names_the_key():
+    with pytest.raises(ConfigError, match=r"gait\.speed_mps"):
+        sim_config(["gait.speed_mps=fast"])
 
 
 def test_run_config_resolution(tmp_path):

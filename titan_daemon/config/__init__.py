@@ -2,6 +2,7 @@
 overridden and exported by :mod:`.loading`. Import from here."""
 
 from titan_daemon.config.loading import (
+    SIM_CONFIG_PATH,
     apply_overrides,
     iter_keys,
     load_config,
@@ -34,6 +35,7 @@ from titan_daemon.config.schema import (
 __all__ = [
     "JOINTS_PER_LEG",
     "LEGS",
+    "SIM_CONFIG_PATH",
     "ActuatorConfig",
     "AttitudeConfig",
     "CanConfig",

@@ -196,6 +196,15 @@ def parse_config(raw: Mapping[str, Any], source: str = "<config>") -> Config:
     return _build(Config, raw, "", source)
 
 
+SIM_CONFIG_PATH = Path(__file__).with_name("sim.toml")
+"""The config of ``titan-daemon run --sim`` without ``--config`` (package data, the file's
+comments give the reasons): the virtual bus, the robot starting on the ground, standing up
+and walking at a modest 0.1 m/s, recordings in ``./recordings``; SCHED_FIFO 10 when
+permitted, no mlockall; and since the simulator is just another process on a machine that
+may be busy, faults for missing replies and for stale sensors after 200 ms instead of the
+robot's 10 ms and 20 ms."""
+
+
 def load_config(path: str | Path | None, overrides: Iterable[str] = ()) -> Config:
     """Load a TOML file (None: the built-in defaults) and apply ``--set`` overrides."""
     source = "--set"

@@ -38,8 +38,8 @@ stop, 1 after a task failure or a stop that timed out, 2 for a bad config or opt
 (:mod:`titan_daemon.service.simproc`: :meth:`sim_bus.robot.SimRobot.run_realtime` on a
 socket CAN transport, one socket per channel, read by the drivers like SocketCAN; why not
 a thread: see that module). The daemon talks to it through the same drivers as to the
-robot. Without ``--config`` the built-in sim config :data:`SIM_DEFAULTS` is used
-(``configs/sim.toml`` is the same as a file; a test keeps them equal). A seventh task,
+robot. Without ``--config`` the sim config that ships with the package is loaded
+(:data:`SIM_CONFIG_PATH`, ``titan_daemon/config/sim.toml``). A seventh task,
 ``simulator``, fails when the child exits before the daemon stops.
 
 The loop's other threads (Zenoh publisher, MCAP writer) share the GIL: the tick hands them
@@ -72,7 +72,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any, TextIO
 
-from titan_daemon.config import Config, ConfigError, apply_overrides, load_config, parse_config
+from titan_daemon.config import SIM_CONFIG_PATH, Config, ConfigError, load_config
 from titan_daemon.runtime.core import (
     DIAGNOSTIC_JOINT_KEYS,
     ControlCore,
@@ -82,6 +82,18 @@ from titan_daemon.runtime.core import (
 )
 from titan_daemon.runtime.statemachine import State
 from titan_daemon.runtime.streams import SCHEMA_VERSION
+from titan_daemon.runtime.supervisor import (
+    DAMPING_HOLD_S,
+    Action,
+    DisableDone,
+    Enabled,
+    Fault,
+    Log,
+    Mode,
+    ShuttingDown,
+    Supervisor,
+    observe,
+)
 from titan_daemon.service.simproc import SimProcess
 from titan_daemon.service.timing import (
     LoopTiming,
@@ -93,8 +105,9 @@ from titan_daemon.service.timing import (
 
 __all__ = [
     "DEFAULT_CONFIG_PATH",
-    "SIM_DEFAULTS",
+    "SIM_CONFIG_PATH",
     "Service",
+    "SetupError",
     "format_summary",
     "register",
     "resolve_config",
@@ -106,31 +119,6 @@ log = logging.getLogger("titan_daemon.service.app")
 DEFAULT_CONFIG_PATH = "/etc/titan-daemon/titan8.toml"
 EXIT_OK, EXIT_FAILURE, EXIT_CONFIG = 0, 1, 2
 
-SIM_DEFAULTS: dict[str, Any] = {
-    "can": {"interface": "virtual"},
-    "gait": {"speed_mps": 0.1},
-    "sim": {"initial_pose": "sit"},
-    "control": {"max_missed_replies": 100},
-    "sensors": {"stale_after_s": 0.2},
-    "service": {
-        "stand_on_start": True,
-        "walk_on_start": True,
-        "sched_fifo_priority": 10,
-        "lock_memory": False,
-    },
-    "recorder": {"dir": "recordings"},
-}
-"""The built-in config of ``run --sim`` (over the defaults; ``configs/sim.toml`` holds the
-same keys, with the reasons): the virtual bus, the robot starting on the ground, standing
-up and walking at a modest 0.1 m/s, recordings in ``./recordings``; SCHED_FIFO 10 when
-permitted, no mlockall (it pins ~0.9 GB: every thread stack and arena); and since the
-simulator is just another process on a machine that may be busy, faults for missing
-replies after 200 ms (100 cycles) and for stale sensors after 200 ms instead of the robot's
-10 ms and 20 ms."""
-
-_ENABLE_TRIES = 20  # ticks of enter-motor-mode attempts before it is a fault
-_DISABLE_TRIES = 5
-_DAMPING_HOLD_S = 0.2  # damping commands sent before exiting from damping
 _GC_GEN2_NEVER = 1 << 30  # generation-2 threshold: no automatic full collection
 _IDLE_FULL_GC_S = 30.0  # a full collection at most this often, only while disabled
 _DIAG_INTERVAL_S = 0.1
@@ -141,11 +129,8 @@ _PRECISE_TIMER_SLACK_S = 1e-4  # JointBus reply-timer lead on the select() loop
 
 
 def sim_config(overrides: Sequence[str] = ()) -> Config:
-    """The built-in sim config with ``--set`` overrides applied."""
-    raw = apply_overrides(SIM_DEFAULTS, overrides) if overrides else SIM_DEFAULTS
-    return parse_config(
-        raw, "built-in sim config (configs/sim.toml)" + (" with --set" if overrides else "")
-    )
+    """The built-in sim config (:data:`SIM_CONFIG_PATH`) with ``--set`` overrides applied."""
+    return load_config(SIM_CONFIG_PATH, overrides)
 
 
 def resolve_config(
@@ -179,6 +164,15 @@ def resolve_config(
         )
         cfg = dataclasses.replace(cfg, can=dataclasses.replace(cfg.can, interface="virtual"))
     return cfg
+
+
+class SetupError(Exception):
+    """The service cannot start: ``str(e)`` says why, ``status`` is the exit status (2 for
+    a config the daemon cannot use, 1 otherwise)."""
+
+    def __init__(self, message: str, status: int) -> None:
+        super().__init__(message)
+        self.status = status
 
 
 class Service:
@@ -238,9 +232,7 @@ class Service:
         self._commands: asyncio.Queue | None = None
         self._log_handler: logging.Handler | None = None
         self._first_signal: float | None = None
-        self._autostart = cfg.service.stand_on_start
-        self._enable_tries = 0
-        self._disable_tries = 0
+        self.supervisor = Supervisor(cfg.service)
         self._bus_off_counts: dict[str, int] = {}
         self._diag_seq = 0
         self._diag_channels: dict[str, Any] = {}
@@ -254,8 +246,6 @@ class Service:
         self._next_diag = 0.0
         self._diag_min_slack_s = min(_DIAG_MIN_SLACK_S, 0.3 * self.period_s)
         self._next_idle_gc = _IDLE_FULL_GC_S
-        self._stop_started: float | None = None
-        self._damping_since: float | None = None
         self._sim_x0: float | None = None
         self._walk_task: asyncio.Task | None = None
 
@@ -268,15 +258,19 @@ class Service:
     # ------------------------------------------------------------------ run
 
     async def run(self) -> int:
+        """Run until stopped; the exit status. Raises :class:`SetupError` when something
+        cannot start (after closing what did)."""
         loop = asyncio.get_running_loop()
         self.loop = loop
         self.t0 = loop.time()
         self._control_done = asyncio.Event()
         self._commands = asyncio.Queue()
         try:
-            status = await self._setup()
-            if status is not None:
-                return status
+            try:
+                await self._setup()
+            except SetupError as e:
+                self.exit_status = e.status
+                raise
             self._print_start()
             # Everything made so far (modules, MuJoCo, Zenoh, configs) leaves the cyclic
             # GC's generations: a full collection over it stopped every thread for ~16 ms.
@@ -308,11 +302,10 @@ class Service:
         self._print_summary()
         return self.exit_status
 
-    async def _setup(self) -> int | None:
-        """Open everything; an exit status when something cannot start."""
-        from drivers.bus import BusManager
-        from drivers.joint_bus import TIMER_SLACK_S, JointBus
-        from drivers.sensors import SensorReader
+    async def _setup(self) -> None:
+        """Open everything; :class:`SetupError` when something cannot start."""
+        from drivers.joint_bus import TIMER_SLACK_S
+        from drivers.robot_buses import RobotBuses
         from titan_daemon.recording.writer import Recorder, RecorderError, RecorderLogHandler
 
         cfg = self.cfg
@@ -322,17 +315,14 @@ class Service:
             await self.simproc.start()  # the child imports MuJoCo while we set up
             factory = self.simproc.bus_factory
 
-        self.buses = BusManager(cfg.can, bus_factory=factory)
         # JointBus arms its reply timer early by the loop's timer granularity.
         precise = getattr(self.loop, "titan_precise_timers", False)
-        self.joints = JointBus(
+        robot = RobotBuses.create(
             cfg,
-            self.buses,
-            damping_kd=cfg.control.damping_kd,
+            bus_factory=factory,
             timer_slack_s=_PRECISE_TIMER_SLACK_S if precise else TIMER_SLACK_S,
         )
-        self.reader = SensorReader(cfg.sensors)
-        self.reader.attach(self.buses)
+        self.buses, self.joints, self.reader = robot.buses, robot.joints, robot.reader
         if cfg.recorder.process and cfg.recorder.enabled:
             from titan_daemon.recording.process import RecorderProcess
 
@@ -342,12 +332,10 @@ class Service:
         try:
             await asyncio.to_thread(self.recorder.start)
         except RecorderError as e:
-            print(
-                f"titan-daemon run: cannot record: {e} "
-                "(set recorder.dir, or recorder.enabled = false)",
-                file=sys.stderr,
-            )
-            return EXIT_FAILURE
+            raise SetupError(
+                f"cannot record: {e} (set recorder.dir, or recorder.enabled = false)",
+                EXIT_FAILURE,
+            ) from e
         if cfg.recorder.raw_can:
             rec = self.recorder
 
@@ -369,11 +357,9 @@ class Service:
             try:
                 info = await self.simproc.wait_ready()
             except ValueError as e:
-                print(f"titan-daemon run: {e}", file=sys.stderr)
-                return EXIT_CONFIG
+                raise SetupError(str(e), EXIT_CONFIG) from e
             except RuntimeError as e:
-                print(f"titan-daemon run: {e}", file=sys.stderr)
-                return EXIT_FAILURE
+                raise SetupError(str(e), EXIT_FAILURE) from e
             self._sim_x0 = float(info["body_pos_m"][0])
         ok = await self.buses.start()
         if not ok:
@@ -388,16 +374,13 @@ class Service:
             try:
                 await asyncio.to_thread(self.telemetry.open)
             except ConfigError as e:
-                print(f"titan-daemon run: config error: {e}", file=sys.stderr)
                 self.telemetry = None
-                return EXIT_CONFIG
+                raise SetupError(f"config error: {e}", EXIT_CONFIG) from e
             except zenoh.ZError as e:
-                print(
-                    f"titan-daemon run: Zenoh session failed ({', '.join(cfg.zenoh.listen)}): {e}",
-                    file=sys.stderr,
-                )
                 self.telemetry = None
-                return EXIT_FAILURE
+                raise SetupError(
+                    f"Zenoh session failed ({', '.join(cfg.zenoh.listen)}): {e}", EXIT_FAILURE
+                ) from e
         make = feedback_factory()
         if cfg.control.feedback != "none" and make is not None:
             # the LQR designs take ~1.5 s the first time: not on the loop, not mid-walk
@@ -408,7 +391,6 @@ class Service:
             s.sched_fifo_priority, s.lock_memory, s.gil_switch_interval_s
         )
         log.info("real time: %s", self.realtime.line())
-        return None
 
     async def _teardown(self) -> None:
         if self._control_done is not None:
@@ -486,7 +468,7 @@ class Service:
     async def _emergency_damping(self) -> None:
         """The control loop died: damping commands for a moment (the actuators' own
         watchdog damps after that)."""
-        end = time.monotonic() + _DAMPING_HOLD_S
+        end = time.monotonic() + DAMPING_HOLD_S
         while time.monotonic() < end:
             try:
                 await self.joints.cycle(self.core.damping, timeout=self.reply_window_s)
@@ -507,6 +489,7 @@ class Service:
         loop = self.loop
         assert loop is not None
         core, joints, reader, timing = self.core, self.joints, self.reader, self.timing
+        sup = self.supervisor
         period = self.period_s
         window = self.reply_window_s
         precise = self.cfg.service.precise_wait_s
@@ -522,24 +505,11 @@ class Service:
             if core.need_enable:
                 res = await joints.enable(timeout=window, attempts=1)
                 core.observe(t, joints.last_states, res.missing, reader.snapshot(), ())
-                self._enable_tries += 1
-                if res.ok:
-                    self._enable_tries = 0
-                    core.enabled(t)
-                elif self._enable_tries >= _ENABLE_TRIES:
-                    self._enable_tries = 0
-                    core.fault(t, "enable failed: no answer from " + ", ".join(res.missing_names))
+                self._apply(t, sup.enable_result(res.ok, res.missing_names))
             elif core.need_disable:
                 res = await joints.disable(timeout=window, attempts=1)
                 core.observe(t, joints.last_states, res.missing, reader.snapshot(), ())
-                self._disable_tries += 1
-                if res.ok or self._disable_tries >= _DISABLE_TRIES:
-                    if not res.ok:
-                        log.warning(
-                            "exit motor mode: no answer from %s", ", ".join(res.missing_names)
-                        )
-                    self._disable_tries = 0
-                    core.need_disable = False
+                self._apply(t, sup.disable_result(res.ok, res.missing_names))
             else:
                 if targets is None or core.targets_outdated:
                     targets = core.command(t)
@@ -549,8 +519,8 @@ class Service:
             targets = None
             payloads = core.payloads(t)  # this tick's (command(next) moves on)
             t_ns = time.time_ns()
-            if self._autostart:
-                self._autostart_step(t)
+            if sup.autostart_pending:
+                self._apply(t, sup.autostart(t, observe(core)))
             if self.stop_reason is not None and self._stop_step(t):
                 self._unrecorded = self._emit(t, payloads, t_ns)
                 self._record()
@@ -599,54 +569,32 @@ class Service:
                 out.append(name)
         return out
 
-    def _autostart_step(self, t: float) -> None:
+    def _apply(self, t: float, actions: Sequence[Action]) -> None:
+        """Carry out the supervisor's actions on the core, in order."""
         core = self.core
-        if core.state is not State.DISABLED or core.need_disable:
-            self._autostart = False
-            return
-        ready = bool(core.known.all() and core.answered.all()) and not core.sensors_stale
-        if ready:
-            self._autostart = False
-            log.info("stand_on_start: all joints answer and the sensors are fresh: standing up")
-            core.handle_command(t, "mode", {"mode": "stand"})
-            if self.cfg.service.walk_on_start:
-                core.handle_command(t, "mode", {"mode": "walk"})
-        elif t > self.cfg.service.stand_on_start_timeout_s:
-            self._autostart = False
-            missing = [n for n, k in zip(core.names, core.answered, strict=True) if not k]
-            log.error(
-                "stand_on_start: not standing up: %s",
-                f"joints {', '.join(missing)} do not answer" if missing else "sensors stale",
-            )
+        for a in actions:
+            if isinstance(a, Mode):
+                core.handle_command(t, "mode", {"mode": a.mode})
+            elif isinstance(a, Fault):
+                core.fault(t, a.reason)
+            elif isinstance(a, Enabled):
+                core.enabled(t)
+            elif isinstance(a, DisableDone):
+                core.need_disable = False
+            elif isinstance(a, ShuttingDown):
+                core.shutting_down = True
+            elif isinstance(a, Log):
+                log.log(a.level, "%s", a.message)
+            else:
+                raise TypeError(f"unknown supervisor action {a!r}")
 
     def _stop_step(self, t: float) -> bool:
         """One tick of the controlled stop; True when the loop may end."""
-        core = self.core
-        if self._stop_started is None:
-            self._stop_started = t
-            core.shutting_down = True
-            if core.state is State.WALKING:
-                core.handle_command(t, "mode", {"mode": "stop"})
-        s = core.state
-        if t - self._stop_started > self.cfg.service.stop_timeout_s and s is not State.DAMPING:
-            core.fault(
-                t,
-                "stop did not finish within service.stop_timeout_s = "
-                f"{self.cfg.service.stop_timeout_s:g} s",
-            )
+        sup = self.supervisor
+        self._apply(t, sup.stop_step(t, observe(self.core)))
+        if sup.stop_timed_out:
             self.exit_status = EXIT_FAILURE
-            s = core.state
-        if s is State.STANDING:
-            core.handle_command(t, "mode", {"mode": "sit"})
-        elif s is State.ENABLING:
-            core.handle_command(t, "mode", {"mode": "disable"})
-        elif s is State.DISABLED:
-            return not core.need_disable
-        elif s is State.DAMPING:
-            if self._damping_since is None:
-                self._damping_since = t
-            return t - self._damping_since >= _DAMPING_HOLD_S
-        return False
+        return sup.stop_done
 
     # ------------------------------------------------------------------ telemetry
 
@@ -1052,8 +1000,8 @@ examples:
   titan-daemon run --config /etc/titan-daemon/titan8.toml    the robot (what systemd runs)
 
 --config: default {DEFAULT_CONFIG_PATH} (an error when it does not exist); with --sim and no
---config the built-in sim config, the same as configs/sim.toml (virtual CAN, sit pose, stand
-up and walk at 0.1 m/s, recordings in ./recordings).
+--config the sim config that ships with the package, titan_daemon/config/sim.toml (virtual
+CAN, sit pose, stand up and walk at 0.1 m/s, recordings in ./recordings).
 
 --sim-fault SPEC (repeatable, --sim only): TARGET:KEY=VALUE[,KEY=VALUE...][@START_S[+DURATION_S]]
   TARGET   a joint (fl_hip_yaw ... rr_knee), attitude, gyro_roll, gyro_pitch, or a channel (can0..)
@@ -1103,7 +1051,11 @@ def _cmd(args: argparse.Namespace) -> int:
         duration_s=args.duration,
         json_summary=args.json,
     )
-    return run_precise(service.run())
+    try:
+        return run_precise(service.run())
+    except SetupError as e:
+        print(f"titan-daemon run: {e}", file=sys.stderr)
+        return e.status
 
 
 def register(sub: Any) -> None:
