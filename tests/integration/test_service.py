@@ -31,7 +31,7 @@ from titan_daemon.config import (
     load_config,
 )
 from titan_daemon.control.trot import TrotController
-from titan_daemon.runtime.core import ControlCore, feedback_factory
+from titan_daemon.runtime.core import ControlCore
 from titan_daemon.runtime.statemachine import State
 from titan_daemon.runtime.streams import SCHEMAS, STREAMS
 from titan_daemon.service.app import Service, resolve_config, sim_config
@@ -224,7 +224,7 @@ def test_commands_refused_by_state_change_nothing():
     r = core.handle_command(0.0, "gait", {"speed_mps": 0.15})
     assert r["ok"] and core.gait == {**gait, "speed_mps": 0.15}
     r = core.handle_command(0.0, "gait", {"feedback": "b"})
-    assert r["ok"] == (feedback_factory() is not None)
+    assert r["ok"] and core.gait["feedback"] == "b"  # attitude feedback ships
 
 
 def test_gait_parameters_apply_at_the_next_walk_start():

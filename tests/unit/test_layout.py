@@ -23,7 +23,12 @@ ALLOWED: dict[str, tuple[str, ...]] = {
     "drivers": ("titan_daemon.config",),
     "sim_bus": ("drivers", "titan_daemon.config"),
     "titan_daemon.runtime": ("titan_daemon.config", "titan_daemon.control"),
-    "titan_daemon.recording": ("titan_daemon.config", "titan_daemon.runtime", "titan_daemon"),
+    "titan_daemon.recording": (
+        "titan_daemon.config",
+        "titan_daemon.control",
+        "titan_daemon.runtime",
+        "titan_daemon",
+    ),
     "titan_daemon.telemetry": ("titan_daemon.config", "titan_daemon.runtime"),
     "titan_daemon.service": (
         "titan_daemon",

@@ -114,9 +114,9 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from titan_daemon.config import LEGS, Config
+from titan_daemon.control.gravity import G
 from titan_daemon.control.kinematics import LegKinematics
 from titan_daemon.control.support import support_line
-from titan_daemon.control.sway import G as SWAY_G
 from titan_daemon.control.swing import smoothstep5
 
 if TYPE_CHECKING:  # pragma: no cover - types only (trot.py may import this module)
@@ -152,9 +152,6 @@ __all__ = [
     "simulate",
     "tilt_about_diagonal",
 ]
-
-G = SWAY_G
-"""Gravity [m/s^2]: the controller's value (control/sway.py, the paper's 9.8)."""
 
 METHODS = ("a", "b", "c", "d")
 """The four methods of Sec. 3 (Fig. 11)."""

@@ -67,8 +67,7 @@ from typing import Literal, NamedTuple
 
 import numpy as np
 
-G = 9.8
-"""Gravitational acceleration used by the paper, m/s^2."""
+from titan_daemon.control.gravity import G
 
 SwayKind = Literal["lateral", "lateral_longitudinal", "3d"]
 KINDS: tuple[str, ...] = ("lateral", "lateral_longitudinal", "3d")

@@ -29,6 +29,8 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from titan_daemon.control.vectors import finite
+
 PHI1_0_DEG = 5.0
 T_END_S = 6.0
 DT_S = 0.002
@@ -43,10 +45,6 @@ _OUTCOME = {
     "c": "needs a swing angle beyond the hip pitch range",
     "d": "needs a swing angle beyond the hip yaw range",
 }
-
-
-def _finite(v: float) -> float | None:
-    return float(v) if math.isfinite(v) else None
 
 
 def _joint_margin_deg(cfg: Any, geo: Any, joint: int) -> float:
@@ -91,7 +89,7 @@ def reproduce(
             return {
                 "peak_control": p["control"] * unit_factor,
                 "peak_phi1_deg": math.degrees(p["phi1"]),
-                "settling_time_s": _finite(r.settling_time()),
+                "settling_time_s": finite(float(r.settling_time())),
                 "peak_effort": p["effort"],
                 "saturated": r.saturated,
                 "stopped_s": r.stopped_s,

@@ -20,12 +20,13 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from titan_daemon.control.gravity import G
 from titan_daemon.paper import fig13
 
 EXIT_BAD_PARAMS = 2
 
 # Table I's setting (Sec. 2.4).
-PAPER_SETTING = {"T": 1.0, "H": 0.2, "L": 0.2, "theta_deg": 30.0, "d": 0.0, "g": 9.8}
+PAPER_SETTING = {"T": 1.0, "H": 0.2, "L": 0.2, "theta_deg": 30.0, "d": 0.0, "g": G}
 
 COLUMNS = ("lateral", "lateral_longitudinal", "lateral_longitudinal_vertical")
 COLUMN_TITLES = {
@@ -78,7 +79,7 @@ def table1(
     L: float = 0.2,
     theta_deg: float = 30.0,
     d: float = 0.0,
-    g: float = 9.8,
+    g: float = G,
 ) -> dict[str, Any]:
     """Table I for a setting: ``{"params": {...}, "columns": {name: {row: value}}}``.
 

@@ -79,6 +79,7 @@ from mcap.writer import CompressionType, Writer
 
 from titan_daemon import __version__
 from titan_daemon.config import LEGS, Config, to_dict, to_toml
+from titan_daemon.control.vectors import xyz
 from titan_daemon.runtime.streams import (
     JSON_ENCODER,
     SCHEMA_VERSION,
@@ -241,10 +242,6 @@ def _stamp(t_ns: int) -> dict[str, int]:
     return {"sec": sec, "nsec": nsec}
 
 
-def _xyz(p: Any, z: float | None = None) -> dict[str, float]:
-    return {"x": float(p["x"]), "y": float(p["y"]), "z": float(p["z"] if z is None else z)}
-
-
 _IDENTITY = {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}
 
 
@@ -281,15 +278,16 @@ def frame_transforms(
         )
         rotation = {"x": x, "y": y, "z": z, "w": w}
     if body.get("estimated"):
-        add(FRAME_WORLD, FRAME_BODY, _xyz(body["estimated"]), rotation)
+        add(FRAME_WORLD, FRAME_BODY, xyz(body["estimated"]), rotation)
     if body.get("planned"):
-        add(FRAME_WORLD, FRAME_BODY_PLANNED, _xyz(body["planned"]), _IDENTITY)
-    if body.get("zmp"):
-        add(FRAME_WORLD, FRAME_ZMP, _xyz(body["zmp"], 0.0), _IDENTITY)
+        add(FRAME_WORLD, FRAME_BODY_PLANNED, xyz(body["planned"]), _IDENTITY)
+    zmp = body.get("zmp")
+    if zmp:
+        add(FRAME_WORLD, FRAME_ZMP, xyz((zmp["x"], zmp["y"], 0.0)), _IDENTITY)
     feet = body.get("feet") or {}
     for leg in LEGS:
         if feet.get(leg):
-            add(feet_frame, foot_frame(leg), _xyz(feet[leg]), _IDENTITY)
+            add(feet_frame, foot_frame(leg), xyz(feet[leg]), _IDENTITY)
     return {"transforms": out}
 
 

@@ -55,8 +55,10 @@ from typing import Any
 import numpy as np
 
 from titan_daemon.config import JOINTS_PER_LEG, LEGS, Config
-from titan_daemon.control.sway import G
+from titan_daemon.control.attitude import make_feedback
+from titan_daemon.control.gravity import G
 from titan_daemon.control.trot import Plan, RobotState, TrotController, quintic
+from titan_daemon.control.vectors import xyz
 from titan_daemon.runtime.statemachine import ACTIVE, State, StateMachine
 from titan_daemon.runtime.streams import SCHEMA_VERSION
 
@@ -68,7 +70,6 @@ __all__ = [
     "body_payload",
     "check_gait",
     "diagnostics_payload",
-    "feedback_factory",
     "gait_payload",
     "joints_payload",
     "leg_odometry",
@@ -110,27 +111,13 @@ def rotation_rpy(roll: float, pitch: float, yaw: float) -> np.ndarray:
     )
 
 
-def feedback_factory() -> Any:
-    """``make_feedback(cfg, method)`` of the attitude controller, or None when it is not
-    there."""
-    try:
-        from titan_daemon.control.attitude import make_feedback
-    except ImportError:
-        return None
-    return make_feedback
-
-
 def plan_walk(
     ctl: TrotController, params: dict[str, Any], t_start: float
 ) -> tuple[TrotController, dict[str, Any], float]:
     """Plan a walk starting at ``t_start`` on ``ctl`` (a copy of the standing controller:
     pure, so it may run in a worker thread; ~15 ms). Returns (ctl, params, first support
     phase start). Raises ValueError for parameters that cannot be walked."""
-    make = feedback_factory()
-    if make is not None:
-        ctl.feedback = make(ctl.cfg, params["feedback"])
-    elif params["feedback"] != "none":
-        raise ValueError(f"attitude feedback {params['feedback']!r} is not available")
+    ctl.feedback = make_feedback(ctl.cfg, params["feedback"])
     start = ctl.start_walk(
         t_start,
         speed_mps=params["speed_mps"],
@@ -155,10 +142,6 @@ def check_gait(cfg: Config, params: dict[str, Any], samples: int = 48) -> str | 
     except (ValueError, ArithmeticError) as e:
         return f"gait {params} cannot be walked: {e}"
     return None
-
-
-def _xyz(p: Any) -> dict[str, float]:
-    return {"x": float(p[0]), "y": float(p[1]), "z": float(p[2])}
 
 
 # ---------------------------------------------------------------------- payloads
@@ -252,7 +235,7 @@ def body_payload(
     """``body``: planned and estimated body centre, the plan's ZMP and support diagonal
     (without a plan: the estimate), and the measured soles in the body frame."""
     if plan is not None:
-        planned = _xyz(plan.body_m)
+        planned = xyz(plan.body_m)
         zmp = {"x": float(plan.zmp_m[0]), "y": float(plan.zmp_m[1])}
         diag = plan.support_diagonal
         diagonal = (
@@ -261,14 +244,14 @@ def body_payload(
             else {"theta_rad": float(diag[0]), "d_m": float(diag[1]), "legs": list(diag[2])}
         )
     else:
-        planned = _xyz(estimated)
+        planned = xyz(estimated)
         zmp = {"x": float(estimated[0]), "y": float(estimated[1])}
         diagonal = None
     fb = feet_body.tolist()
     return {
         **head,
         "planned": planned,
-        "estimated": _xyz(estimated),
+        "estimated": xyz(estimated),
         "zmp": zmp,
         "support_diagonal": diagonal,
         "feet": {leg: {"x": f[0], "y": f[1], "z": f[2]} for leg, f in zip(LEGS, fb, strict=True)},
@@ -802,11 +785,10 @@ class ControlCore:
 
     def gait_update(self, args: dict[str, Any]) -> tuple[dict[str, Any], str | None]:
         """The gait parameters a ``gait`` command asks for (merged with the current
-        ones), or why not (quick checks; :func:`check_gait` does the planning one)."""
+        ones) and why they cannot be walked: None here, :func:`check_gait` (slow, it
+        plans the walk) decides."""
         new = dict(self.gait)
         new.update({k: v for k, v in args.items() if k in (*_GAIT_KEYS, "feedback")})
-        if new["feedback"] != "none" and feedback_factory() is None:
-            return new, f"attitude feedback {new['feedback']!r} is not available; only 'none'"
         return new, None
 
     def set_gait(self, params: dict[str, Any]) -> dict[str, Any]:

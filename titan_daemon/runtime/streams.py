@@ -16,9 +16,10 @@ infinities become null).
 from __future__ import annotations
 
 import json
-import math
-from collections.abc import Callable, Mapping
+from collections.abc import Callable
 from typing import Any
+
+from titan_daemon.control.vectors import finite
 
 try:  # optional: ~15x faster serialisation than the standard library (NaN -> null)
     import orjson
@@ -174,19 +175,6 @@ def example_payload(stream: str, t: float = 0.0, seq: int = 0) -> dict[str, Any]
 # --------------------------------------------------------------------------- encoding
 
 
-def _finite(obj: Any) -> Any:
-    """A copy of obj with NaN/inf floats as None (JSON has no NaN), numpy as Python."""
-    if isinstance(obj, float):
-        return obj if math.isfinite(obj) else None
-    if isinstance(obj, Mapping):
-        return {str(k): _finite(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_finite(v) for v in obj]
-    if hasattr(obj, "tolist"):  # numpy scalars and arrays
-        return _finite(obj.tolist())
-    return obj
-
-
 def _default(obj: Any) -> Any:
     if hasattr(obj, "tolist"):  # numpy
         return obj.tolist()
@@ -204,7 +192,7 @@ def _encode_stdlib(obj: Any) -> bytes:
     try:
         return _stdlib_encoder.encode(obj).encode()
     except ValueError:  # NaN or inf somewhere: rare, so the fast path stays fast
-        return _stdlib_encoder.encode(_finite(obj)).encode()
+        return _stdlib_encoder.encode(finite(obj)).encode()
 
 
 def _encode_orjson(obj: Any) -> bytes:

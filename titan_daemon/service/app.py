@@ -73,11 +73,11 @@ from pathlib import Path
 from typing import Any, TextIO
 
 from titan_daemon.config import SIM_CONFIG_PATH, Config, ConfigError, load_config
+from titan_daemon.control.attitude import make_feedback
 from titan_daemon.runtime.core import (
     DIAGNOSTIC_JOINT_KEYS,
     ControlCore,
     check_gait,
-    feedback_factory,
     plan_walk,
 )
 from titan_daemon.runtime.statemachine import State
@@ -381,10 +381,9 @@ class Service:
                 raise SetupError(
                     f"Zenoh session failed ({', '.join(cfg.zenoh.listen)}): {e}", EXIT_FAILURE
                 ) from e
-        make = feedback_factory()
-        if cfg.control.feedback != "none" and make is not None:
+        if cfg.control.feedback != "none":
             # the LQR designs take ~1.5 s the first time: not on the loop, not mid-walk
-            await asyncio.to_thread(make, cfg)
+            await asyncio.to_thread(make_feedback, cfg)
         # After the helper threads exist: FIFO with reset-on-fork for threads made later.
         s = cfg.service
         self.realtime = setup_realtime(
