@@ -115,7 +115,7 @@ import numpy as np
 
 from titan_daemon.config import LEGS, Config
 from titan_daemon.control.kinematics import LegKinematics
-from titan_daemon.control.support import support_line
+from titan_daemon.control.support import phi1_rate, support_line, tilt_about_diagonal
 from titan_daemon.control.sway import G as SWAY_G
 from titan_daemon.control.swing import smoothstep5
 
@@ -966,16 +966,6 @@ def cached_designs(cfg: Config) -> dict[str, Regulator]:
     return hit
 
 
-def tilt_about_diagonal(roll_rad: float, pitch_rad: float, theta_rad: float) -> float:
-    """The body's tilt about the diagonal direction e = (-sin theta, cos theta, 0) [rad]:
-    the angle of the body's z axis towards n = (cos theta, sin theta, 0), for z-y-x Euler
-    angles with the yaw taken as the plan frame's (the controller keeps no heading).
-    First order: cos(theta) pitch - sin(theta) roll."""
-    cr = math.cos(roll_rad)
-    zx, zy, zz = cr * math.sin(pitch_rad), -math.sin(roll_rad), cr * math.cos(pitch_rad)
-    return math.atan2(math.cos(theta_rad) * zx + math.sin(theta_rad) * zy, zz)
-
-
 _MAX_DT_S = 0.05  # longer gaps between ticks are integrated as this (a paused loop)
 _SUBSTEP_S = 0.005  # the regulators' internal model is integrated in steps of at most this
 
@@ -1163,7 +1153,7 @@ class AttitudeFeedback:
         tilt = rate = 0.0
         if valid:
             tilt = tilt_about_diagonal(state.roll_rad, state.pitch_rad, theta)
-            rate = -sth * state.roll_rate_radps + cth * state.pitch_rate_radps
+            rate = phi1_rate(state.roll_rate_radps, state.pitch_rate_radps, theta)
             if not (math.isfinite(tilt) and math.isfinite(rate)):  # treat as stale
                 valid, tilt, rate = False, 0.0, 0.0
         if valid:

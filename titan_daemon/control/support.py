@@ -15,6 +15,12 @@ matches control/sway.py, whose phase k uses (-1)^k theta: phase 0 is supported b
 
 The signed distance of a point (the ZMP) from the line, cos(theta) x + sin(theta) y - d,
 is positive ahead of the line (on the side the normal points to).
+
+phi1, the paper's inclination of the support legs' plane about the diagonal, is defined
+here once (:func:`phi1_of_axis`) for the attitude feedback, the daemon's telemetry and the
+scenarios' metrics alike: the angle of the body's z axis towards the normal n, seen along
+the diagonal direction e = (-sin theta, cos theta, 0), i.e. a right-handed rotation about
+e.
 """
 
 from __future__ import annotations
@@ -26,7 +32,14 @@ import numpy as np
 
 from titan_daemon.config import LEGS
 
-__all__ = ["diagonal_line", "line_distance", "support_line"]
+__all__ = [
+    "diagonal_line",
+    "line_distance",
+    "phi1_of_axis",
+    "phi1_rate",
+    "support_line",
+    "tilt_about_diagonal",
+]
 
 
 def support_line(a_xy: Sequence[float], b_xy: Sequence[float]) -> tuple[float, float]:
@@ -71,3 +84,26 @@ def diagonal_line(feet, diagonal: tuple[str, str]) -> tuple[float, float]:
     except ValueError:
         raise ValueError(f"diagonal legs must be two of {LEGS}, got {diagonal!r}") from None
     return support_line(f[i], f[j])
+
+
+def phi1_of_axis(z_axis: Sequence[float], theta: float) -> float:
+    """phi1 [rad] of a body whose z axis is ``z_axis`` (unit, world or plan axes) about a
+    diagonal of angle theta: atan2(n . z, z_z), the projection of the axis onto the plane
+    perpendicular to the diagonal (module doc). Exact for any tilt."""
+    zx, zy, zz = (float(v) for v in z_axis)
+    return math.atan2(math.cos(theta) * zx + math.sin(theta) * zy, zz)
+
+
+def tilt_about_diagonal(roll_rad: float, pitch_rad: float, theta_rad: float) -> float:
+    """phi1 [rad] from z-y-x Euler angles (:func:`phi1_of_axis`), the yaw taken as the
+    plan frame's (the controller keeps no heading). First order: cos(theta) pitch -
+    sin(theta) roll."""
+    cr = math.cos(roll_rad)
+    z = (cr * math.sin(pitch_rad), -math.sin(roll_rad), cr * math.cos(pitch_rad))
+    return phi1_of_axis(z, theta_rad)
+
+
+def phi1_rate(roll_rate_radps: float, pitch_rate_radps: float, theta_rad: float) -> float:
+    """phi1's rate [rad/s] from the gyro rates: their projection on the diagonal
+    direction e = (-sin theta, cos theta)."""
+    return -math.sin(theta_rad) * roll_rate_radps + math.cos(theta_rad) * pitch_rate_radps

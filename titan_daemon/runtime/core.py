@@ -55,6 +55,7 @@ from typing import Any
 import numpy as np
 
 from titan_daemon.config import JOINTS_PER_LEG, LEGS, Config
+from titan_daemon.control.support import phi1_rate, tilt_about_diagonal
 from titan_daemon.control.sway import G
 from titan_daemon.control.trot import Plan, RobotState, TrotController, quintic
 from titan_daemon.runtime.statemachine import ACTIVE, State, StateMachine
@@ -225,14 +226,13 @@ def attitude_payload(
 def phi1_about_diagonal(
     plan: Plan | None, roll: float, pitch: float, roll_rate: float, pitch_rate: float
 ) -> tuple[float, float] | None:
-    """The paper's phi1 and its rate: the body's inclination about the plan's support
-    diagonal in two-leg support (small angles), or None outside two-leg support."""
+    """The paper's phi1 and its rate about the plan's support diagonal in two-leg support
+    (control/support.py's definition, the attitude feedback's), or None outside it."""
     diag = plan.support_diagonal if plan is not None else None
     if diag is None or sum(plan.support) != 2:
         return None
     theta = diag[0]
-    ux, uy = -math.sin(theta), math.cos(theta)
-    return roll * ux + pitch * uy, roll_rate * ux + pitch_rate * uy
+    return tilt_about_diagonal(roll, pitch, theta), phi1_rate(roll_rate, pitch_rate, theta)
 
 
 def leg_odometry(plan: Plan, feet_body: np.ndarray, R: np.ndarray) -> np.ndarray:
