@@ -110,6 +110,7 @@ __all__ = [
     "MassModel",
     "NoFeedback",
     "Plan",
+    "PlanOverride",
     "RobotState",
     "TrotController",
     "posture_blend",
@@ -207,6 +208,19 @@ class Feedback(Protocol):
     def correct(self, state: RobotState | None, plan: Plan) -> tuple[np.ndarray, np.ndarray]:
         """(body offset (3,), foot offsets (4, 3)) added to the plan, world frame, m."""
         ...
+
+
+class PlanOverride(Protocol):
+    """A plan the controller uses in the place of its stand (``TrotController.plan_override``).
+
+    Consulted at every plan while no walk is planned; ``plan(ctl, t)`` returns the plan
+    at time t (built from the controller's public stand: :attr:`TrotController.stand_body_m`,
+    :attr:`TrotController.stand_feet_m`, ``stand_offset``) or None for the ordinary stand.
+    The feedback, IK and feed-forward then treat it as any plan (a "walk" plan with a
+    support diagonal in two-leg support gets the attitude feedback). Pure, like the
+    controller: no clock, no I/O."""
+
+    def plan(self, ctl: TrotController, t: float) -> Plan | None: ...
 
 
 class NoFeedback:
@@ -506,6 +520,7 @@ class TrotController:
 
     cfg: Config
     feedback: Feedback = field(default_factory=NoFeedback)
+    plan_override: PlanOverride | None = None
 
     def __post_init__(self) -> None:
         self.kin = LegKinematics.from_config(self.cfg)
@@ -540,6 +555,16 @@ class TrotController:
         feet[:, :2] = self.nominal_xy + xy
         self._stand_feet = feet
         self._walk: _Walk | None = None
+
+    @property
+    def stand_body_m(self) -> np.ndarray:
+        """The body centre of the current stand (world frame; a copy)."""
+        return self._stand_body.copy()
+
+    @property
+    def stand_feet_m(self) -> np.ndarray:
+        """The soles of the current stand, (4, 3) in ``LEGS`` order (world frame; a copy)."""
+        return self._stand_feet.copy()
 
     @property
     def walking(self) -> bool:
@@ -814,6 +839,10 @@ class TrotController:
         w = self._walk
         zero3 = np.zeros(3)
         if w is None:
+            if self.plan_override is not None:
+                override = self.plan_override.plan(self, t)
+                if override is not None:
+                    return override, None
             return self._static_plan(
                 t, "stand", self._stand_body, zero3, zero3, self._stand_feet, self.stand_offset
             ), None
