@@ -5,7 +5,7 @@ the simulator's own speed, measured in the same run.
 
 Per round, interleaved so that a load change on this shared machine hits all figures:
 
-* ``scenario``: :func:`titan_daemon.lockstep.scenario.run_walk` of flat-trot at the defaults
+* ``scenario``: :func:`titan_daemon.lockstep.walks.run_walk` of flat-trot at the defaults
   (stand-up, ``--walk`` seconds of walking, the stop): the whole path, controller ->
   drivers -> virtual CAN -> emulated joints -> MuJoCo -> sensors -> drivers, with the
   metrics from the plant's truth; real-time factor = sim time / wall time of the loop;
@@ -31,10 +31,10 @@ from typing import Any
 
 
 def scenario_rtf(cfg: Any, walk_s: float) -> dict[str, float]:
-    from titan_daemon.lockstep import scenario
+    from titan_daemon.lockstep import walks
 
     t0 = time.perf_counter()
-    r = asyncio.run(scenario.run_walk(cfg, walk_s=walk_s, name="flat-trot"))
+    r = asyncio.run(walks.run_walk(cfg, walk_s=walk_s, name="flat-trot"))
     wall = time.perf_counter() - t0
     return {"rtf": r["sim_time_s"] / wall, "sim_time_s": r["sim_time_s"], "wall_s": wall}
 
@@ -43,17 +43,17 @@ def tick_split(cfg: Any, walk_s: float) -> dict[str, float]:
     """Microseconds per tick in each part of the scenario loop (one instrumented run)."""
     from sim_bus.robot import SimRobot
     from titan_daemon.control.trot import TrotController
-    from titan_daemon.lockstep import scenario
+    from titan_daemon.lockstep import metrics, rig, sequencer, walks
 
     acc: dict[str, float] = defaultdict(float)
     parts = [
         (TrotController, "step", "controller step"),
         (SimRobot, "respond", "simulator: joints answer"),
         (SimRobot, "advance", "simulator: physics + sensors"),
-        (scenario.LockstepRig, "tick", "lockstep tick (all CAN work)"),
+        (rig.LockstepRig, "tick", "lockstep tick (all CAN work)"),
         (SimRobot, "truth", "plant truth (metrics)"),
-        (scenario.Metrics, "update", "metrics"),
-        (scenario.LockstepRig, "robot_state", "state from the drivers"),
+        (metrics.Metrics, "update", "metrics"),
+        (sequencer.LockstepDaemon, "tick", "daemon tick (ControlCore + CAN)"),
     ]
     saved = []
     for cls, name, label in parts:
@@ -77,7 +77,7 @@ def tick_split(cfg: Any, walk_s: float) -> dict[str, float]:
         setattr(cls, name, timed)
     try:
         t0 = time.perf_counter()
-        r = asyncio.run(scenario.run_walk(cfg, walk_s=walk_s, name="flat-trot"))
+        r = asyncio.run(walks.run_walk(cfg, walk_s=walk_s, name="flat-trot"))
         wall = time.perf_counter() - t0
     finally:
         for cls, name, f in saved:

@@ -3,7 +3,7 @@ virtual CAN -> emulated joints -> MuJoCo -> emulated sensors -> drivers).
 
 The flat-trot and energy tests assert the issue's criteria at the default gait (trot,
 T = 1 s, 0.2 m/s) and at half that speed; every figure comes from the plant's truth
-(scenario.Metrics), not from what the controller believes."""
+(metrics.Metrics), not from what the controller believes."""
 
 from __future__ import annotations
 
@@ -14,7 +14,7 @@ import pytest
 
 from titan_daemon.cli import main
 from titan_daemon.config import load_config
-from titan_daemon.lockstep import scenario
+from titan_daemon.lockstep import metrics, scenario, walks
 
 pytestmark = [pytest.mark.slow]
 
@@ -30,7 +30,7 @@ def config(speed: float | None):
 
 @pytest.mark.timeout(60)
 def test_stand_holds_height_and_attitude_through_the_can_path(monkeypatch):
-    monkeypatch.setattr(scenario, "STAND_HOLD_S", 1.0)
+    monkeypatch.setattr(walks, "STAND_HOLD_S", 1.0)
     r = scenario.run_scenario(load_config(None), "stand")
     assert not r["fell"]
     assert r["missing_replies"] == 0 and r["ik_faults"] == 0
@@ -45,7 +45,7 @@ def test_flat_trot_20_s_meets_the_issue_criteria(speed):
     cfg = config(speed)
     r = scenario.run_scenario(cfg, "flat-trot")
     T = cfg.gait.cycle_s
-    assert scenario.FLAT_TROT_S == 20.0
+    assert walks.FLAT_TROT_S == 20.0
     # stand-up, 1 s of standing, 20 s of walking (one cycle of it is the pre-sway), the
     # post-sway and 0.5 s of rest
     assert r["sim_time_s"] >= cfg.control.stand_up_s + 1.0 + 20.0 + T
@@ -146,14 +146,14 @@ def test_savgol_second_derivative_matches_scipy_and_is_exact_on_cubics(n, window
 
     rng = np.random.default_rng(n)
     x = rng.normal(size=(n, 3)).cumsum(axis=0)
-    got = scenario.savgol_second_derivative(x, window, 0.002)
+    got = metrics.savgol_second_derivative(x, window, 0.002)
     want = savgol_filter(x, window, 3, deriv=2, delta=0.002, axis=0, mode="interp")
     np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-9 * np.abs(want).max())
     t = 0.002 * np.arange(n)
     cubic = 3.0 - t + 2.0 * t**2 - 5.0 * t**3  # a cubic fit is the cubic: d2 = 4 - 30 t
-    np.testing.assert_allclose(scenario.savgol_second_derivative(cubic, window, 0.002), 4 - 30 * t)
+    np.testing.assert_allclose(metrics.savgol_second_derivative(cubic, window, 0.002), 4 - 30 * t)
     with pytest.raises(ValueError, match="window"):
-        scenario.savgol_second_derivative(x, 4, 0.002)
+        metrics.savgol_second_derivative(x, 4, 0.002)
 
 
 def test_metrics_zmp_is_smoothed_and_phi1_is_the_tilt_about_the_true_diagonal():
@@ -165,7 +165,7 @@ def test_metrics_zmp_is_smoothed_and_phi1_is_the_tilt_about_the_true_diagonal():
 
     dt = 0.002
     rng = np.random.default_rng(0)
-    m = scenario.Metrics(19.0, 0.25, 0.2)
+    m = metrics.Metrics(19.0, 0.25, 0.2)
     w, amp, z = 2 * math.pi * 2.0, 0.02, 0.24
     ts = np.arange(0.0, 0.5, dt)
     for t in ts:  # a CoM swaying sideways, sampled with 10 um of noise
@@ -184,7 +184,7 @@ def test_metrics_zmp_is_smoothed_and_phi1_is_the_tilt_about_the_true_diagonal():
     # a one-tick finite difference of the same samples would be off by about
     # z * 4 * 1e-5 / dt^2 = 2.4 m: that is what the smoothing is for.
     # phi1: a body turned by 2 deg about the diagonal's direction e = (-sin, cos, 0)
-    m2 = scenario.Metrics(19.0, 0.25, 0.2)
+    m2 = metrics.Metrics(19.0, 0.25, 0.2)
     half = math.radians(2.0) / 2
     quat = (math.cos(half), -math.sin(theta) * math.sin(half), math.cos(theta) * math.sin(half), 0)
     m2.update(*_fake(0.0, (0.0, 0.0, 0.24), quat=quat), dt, 0.0)
@@ -192,8 +192,8 @@ def test_metrics_zmp_is_smoothed_and_phi1_is_the_tilt_about_the_true_diagonal():
 
 
 def test_metrics_count_a_swing_foot_touching_the_ground_once_per_contact():
-    m = scenario.Metrics(19.0, 0.25, 0.2)
-    low, high = scenario.SWING_CLEARANCE_M / 2, 2 * scenario.SWING_CLEARANCE_M
+    m = metrics.Metrics(19.0, 0.25, 0.2)
+    low, high = metrics.SWING_CLEARANCE_M / 2, 2 * metrics.SWING_CLEARANCE_M
     down = (True, True, True, True)
     up = (False, True, True, False)
     seq = [(down, low), (down, high), (down, high), (up, high), (down, high), (up, low)]

@@ -18,9 +18,10 @@ import math
 import pytest
 
 from titan_daemon.config import Config
+from titan_daemon.control.trot import TrotController
+from titan_daemon.control.two_leg import TwoLegLift
 from titan_daemon.lockstep.paper_scenarios import (
     GENERALIZED_TROT,
-    TwoLegStand,
     run_push_one,
     settling_time,
     with_scenario,
@@ -52,8 +53,7 @@ def test_scenario_settings_keep_explicit_overrides():
 
 
 def test_two_leg_stand_plans_a_lasting_two_leg_phase():
-    ctl = TwoLegStand(CFG)
-    ctl.lift(1.0, ("fr", "rl"), 0.08, 1.0)
+    ctl = TrotController(CFG, plan_override=TwoLegLift(1.0, ("fr", "rl"), 0.08, 1.0))
     assert ctl.plan(0.5).mode == "stand"
     mid, held = ctl.plan(1.5), ctl.plan(30.0)
     assert mid.mode == held.mode == "walk" and held.support == (False, True, True, False)
@@ -62,7 +62,7 @@ def test_two_leg_stand_plans_a_lasting_two_leg_phase():
     assert held.swing_height_m[3] == pytest.approx(0.08)
     assert 0.0 < mid.swing_height_m[0] < 0.08
     with pytest.raises(ValueError, match="support"):
-        ctl.lift(0.0, ("fl", "fr"), 0.08, 1.0)
+        TwoLegLift(0.0, ("fl", "fr"), 0.08, 1.0)
 
 
 def test_settling_time():

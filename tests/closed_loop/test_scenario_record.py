@@ -20,7 +20,7 @@ from mcap.reader import make_reader
 
 from titan_daemon.cli import main
 from titan_daemon.config import Config, to_dict
-from titan_daemon.lockstep import scenario
+from titan_daemon.lockstep import scenario, walks
 from titan_daemon.lockstep.record import SIM_TRUTH_SCHEMA, run_paths
 from titan_daemon.runtime.streams import STREAMS, schema_of
 
@@ -93,7 +93,7 @@ def test_every_channel_is_there_with_its_schema(recorded):
 def test_counts_follow_the_tick_and_telemetry_rates(recorded):
     _, result, summary, _, messages = recorded
     cfg = Config()
-    ticks = result["sim_time_s"] * cfg.control.rate_hz  # the rig's first tick is not observed
+    ticks = result["sim_time_s"] * cfg.control.rate_hz  # every tick is observed
     counts = summary.statistics.channel_message_counts
     by_topic = {summary.channels[cid].topic: n for cid, n in counts.items()}
     for topic in (*TICK_TOPICS, "/titan/sim_truth"):
@@ -224,7 +224,7 @@ def test_several_runs_get_one_file_each():
 @pytest.mark.slow
 @pytest.mark.timeout(120)
 def test_energy_records_each_run(tmp_path, monkeypatch):
-    monkeypatch.setattr(scenario, "ENERGY_SWAYS", ("3d", "none"))
+    monkeypatch.setattr(walks, "ENERGY_SWAYS", ("3d", "none"))
     path = tmp_path / "energy.mcap"
     code, out, err = _run_cli(
         [
@@ -269,7 +269,9 @@ def test_a_paper_scenario_records_with_its_settings_and_push_is_refused(tmp_path
         n_joints = sum(1 for _ in reader.iter_messages(topics=["/titan/joints"]))
     gait = json.loads(meta["titan.scenario"]["gait"])
     assert (gait["duty_factor"], gait["cycle_s"]) == (0.65, 3.0)  # the scenario's, recorded
-    assert n_joints == round(result["sim_time_s"] / 0.002) - 1  # every tick but the first
+    assert n_joints == round(
+        result["sim_time_s"] / 0.002
+    )  # every tick (the daemon's, from the first)
     code, out, err = _run_cli(["scenario", "push", "--mcap", str(tmp_path / "p.mcap")])
     assert code == 2 and out == "" and "cannot be recorded" in err
     assert not (tmp_path / "p.mcap").exists()

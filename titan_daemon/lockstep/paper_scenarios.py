@@ -1,6 +1,7 @@
 """The scenarios of the paper's experiments (Sec. 4): attitude feedback in closed loop.
 
-Run through ``titan-daemon scenario NAME`` (titan_daemon/lockstep/scenario.py dispatches here) in
+Run through ``titan-daemon scenario NAME`` (titan_daemon/lockstep/scenario.py dispatches here)
+through the daemon's ControlCore on the lockstep rig, in
 lockstep sim time through the whole CAN path against the MuJoCo plant, with the
 feedback of ``control.feedback`` (``--feedback none|a|b|c|d|bc``).
 
@@ -65,8 +66,12 @@ from titan_daemon.config import LEGS, Config
 from titan_daemon.control.attitude import FEEDBACK_METHODS, make_feedback
 from titan_daemon.control.gait import PAIRS
 from titan_daemon.control.support import support_line
-from titan_daemon.control.swing import smoothstep5, smoothstep5_d
-from titan_daemon.control.trot import Plan, TrotController, posture_blend
+from titan_daemon.control.two_leg import TwoLegLift
+from titan_daemon.lockstep.metrics import phi1_of_truth
+from titan_daemon.lockstep.rig import LockstepRig
+from titan_daemon.lockstep.sequencer import LockstepDaemon
+from titan_daemon.lockstep.walks import READY_TIMEOUT_S, run_walk
+from titan_daemon.runtime.statemachine import State
 
 __all__ = [
     "GENERALIZED_TROT",
@@ -74,7 +79,6 @@ __all__ = [
     "PUSH_METHODS",
     "SCENARIO_RUNNERS",
     "STEP_TROT",
-    "TwoLegStand",
     "run_generalized_trot",
     "run_push",
     "run_push_one",
@@ -90,69 +94,6 @@ PUSH_METHODS = FEEDBACK_METHODS
 _LIFT_S = 1.0  # the swing pair is lifted over this long
 _SETTLE_S = 1.0  # then held in two-leg support before the disturbance
 _SETTLE_BAND_DEG = 0.2  # settling: |phi1 - rest| within max(2 % of the peak, this)
-
-
-class TwoLegStand(TrotController):
-    """The controller standing still on one diagonal pair (the other pair lifted), for
-    the push scenario: after :meth:`lift` its plan is a two-leg support phase ("walk"
-    mode, the support diagonal set) that never ends, so the feedback acts as in a trot's
-    two-leg phase. The swing pair rises by ``lift_m`` and stretches outward by
-    ``gait.stretch_m`` (the model pose of control/attitude.py) with a quintic smoothstep
-    over ``duration_s``; the body stays at the stand pose (its centre of mass stays on
-    the diagonal: the lifted legs are point-symmetric about the body centre)."""
-
-    _lift: tuple[float, float, float, tuple[str, str]] | None = None
-
-    def lift(self, t: float, support: tuple[str, str], lift_m: float, duration_s: float):
-        """From time t, lift the legs not in ``support`` (a diagonal pair)."""
-        if tuple(support) not in PAIRS:
-            raise ValueError(f"support must be one of {PAIRS}, got {support!r}")
-        self._lift = (float(t), float(lift_m), float(duration_s), tuple(support))
-
-    def _plan(self, t: float):  # the trot's plan, replaced by the two-leg stand
-        if self._lift is None or t < self._lift[0] or self._walk is not None:
-            return super()._plan(t)
-        t0, lift_m, dur, support = self._lift
-        s = (t - t0) / dur
-        h, hd = smoothstep5(s), smoothstep5_d(s) / dur
-        feet = self._stand_feet.copy()
-        feet_v = np.zeros((4, 3))
-        heights = np.zeros(4)
-        stretch = self.cfg.gait.stretch_m
-        sup = tuple(leg in support for leg in LEGS)
-        for i, leg in enumerate(LEGS):
-            if sup[i]:
-                continue
-            sy = 1.0 if leg in ("fl", "rl") else -1.0
-            feet[i, 1] += sy * stretch * h
-            feet[i, 2] += lift_m * h
-            feet_v[i, 1] = sy * stretch * hd
-            feet_v[i, 2] = lift_m * hd
-            heights[i] = feet[i, 2]
-        i, j = (LEGS.index(leg) for leg in support)
-        theta, d = support_line(feet[i, :2], feet[j, :2])
-        body = self._stand_body
-        com = body + self.stand_offset
-        zero = np.zeros(3)
-        plan = Plan(
-            t,
-            "walk",
-            body,
-            zero,
-            zero,
-            com[:2].copy(),
-            (theta, d, support),
-            feet,
-            feet_v,
-            sup,
-            tuple(None if sup[k] else 0.5 for k in range(4)),
-            heights,
-            None,
-            com,
-            zero,
-            zero,
-        )
-        return plan, None
 
 
 def tilt_plant(plant: Any, support: tuple[str, str], phi1_rad: float) -> None:
@@ -191,32 +132,37 @@ async def run_push_one(
 ) -> dict[str, Any]:
     """One release (tilt_deg about the support diagonal) or push (push_n along the
     diagonal's normal for push_s) in two-leg support with the config's feedback."""
-    from titan_daemon.lockstep.scenario import LockstepRig, _targets_array, phi1_of_truth
-
     t_wall = time.perf_counter()
     fb = make_feedback(cfg)
-    ctl = TwoLegStand(cfg, feedback=fb)
     lift = cfg.gait.lift_height_m if lift_m is None else lift_m
     ts, phis, diag = [], [], []
     contacts = 0
     fell = False
+    t_dist = math.inf
     async with LockstepRig(cfg) as rig:
-        state, q0, stand_q = await rig.start(ctl)
-        t_up = rig.now()
-        stand_up_s = cfg.control.stand_up_s
-        t_lift = t_up + stand_up_s + 0.5
-        t_dist = t_lift + _LIFT_S + _SETTLE_S
-        t_end = t_dist + observe_s
-        ctl.lift(t_lift, support, lift, _LIFT_S)
+        d = LockstepDaemon(cfg, rig)
+        ctl = None
         done = False
         swing_idx = [k for k, leg in enumerate(LEGS) if leg not in support]
         while True:
             t = rig.now()
-            targets, plan, _ = ctl.step(state, t)
-            if t < t_up + stand_up_s:
-                q, qd = posture_blend(q0, stand_q, stand_up_s, t - t_up)
-                targets = dataclasses.replace(targets, q_rad=q, qd_radps=qd)
-            if not done and t >= t_dist:
+            if (
+                State.STANDING_UP not in d.t_state
+                and not d.stand_when_ready(t)
+                and t > READY_TIMEOUT_S
+            ):
+                raise RuntimeError(f"{name}: the robot is not ready to stand up: {d.faults}")
+            t_up = d.t_state.get(State.STANDING_UP)
+            if t_up is not None and ctl is None:
+                # the daemon's standing controller, with the feedback and the two-leg stand
+                t_lift = t_up + cfg.control.stand_up_s + 0.5
+                t_dist = t_lift + _LIFT_S + _SETTLE_S
+                t_end = t_dist + observe_s
+                ctl = d.core.ctl
+                ctl.feedback = fb
+                ctl.plan_override = TwoLegLift(t_lift, tuple(support), lift, _LIFT_S)
+            plan = d.core.plan
+            if not done and t >= t_dist and plan is not None and plan.support_diagonal:
                 done = True
                 if tilt_deg:
                     tilt_plant(rig.sim.plant, support, math.radians(tilt_deg))
@@ -224,10 +170,9 @@ async def run_push_one(
                     th, _, _ = plan.support_diagonal
                     f = push_n * np.array([math.cos(th), math.sin(th), 0.0])
                     rig.sim.push(f, push_s)
-            res = await rig.tick(_targets_array(targets))
-            state = rig.robot_state(res)
+            await d.tick()
             truth = rig.sim.truth(forces=False)
-            if t >= t_lift + _LIFT_S:
+            if ctl is not None and t >= t_lift + _LIFT_S:
                 ts.append(t)
                 phis.append(phi1_of_truth(truth, support)[0])
                 if trace:
@@ -240,7 +185,7 @@ async def run_push_one(
             ) > math.radians(45):
                 fell = True
                 break
-            if t >= t_end:
+            if ctl is not None and t >= t_end:
                 break
     t_arr = np.asarray(ts)
     phi = np.degrees(np.asarray(phis))
@@ -318,8 +263,6 @@ PUSH_OBSERVE_S = 3.0
 def _walk(
     cfg: Config, settings, walk_s: float, name: str, progress: bool, observer_for: Any = None
 ) -> dict[str, Any]:
-    from titan_daemon.lockstep.scenario import run_walk
-
     c = with_scenario(cfg, settings)
     observer = None if observer_for is None else observer_for("", c, name)
     out = asyncio.run(run_walk(c, walk_s=walk_s, name=name, progress=progress, observer=observer))

@@ -5,12 +5,11 @@ topics and schemas): ``/titan/joints``, ``/titan/attitude``, ``/titan/body``,
 ``/titan/gait`` every control tick, ``/titan/diagnostics`` at ``zenoh.telemetry_rate_hz``
 (as the daemon records it), ``/titan/tf`` (``foxglove.FrameTransforms``: world -> body,
 body_planned, zmp; body -> foot_<leg>), ``/titan/log`` (``foxglove.Log``), and the
-metadata ``titan.run``, ``titan.config`` and ``titan.scenario``. The payloads come from
-the builders the daemon uses (:func:`titan_daemon.runtime.core.joints_payload` and
-friends) applied to the scenario's measurements; the body estimate is the daemon's leg
-odometry. One topic more, only here: ``/titan/sim_truth`` (schema ``titan.sim_truth``),
-the plant's true body pose, centre of mass and soles, so a recording can be checked
-against what really happened.
+metadata ``titan.run``, ``titan.config`` and ``titan.scenario``. The payloads are the
+daemon's own: the scenario runs ControlCore (:mod:`titan_daemon.lockstep.sequencer`) and
+its ``payloads(t)`` are recorded every tick. One topic more, only here:
+``/titan/sim_truth`` (schema ``titan.sim_truth``), the plant's true body pose, centre of
+mass and soles, so a recording can be checked against what really happened.
 
 Time: log time and publish time are the SIMULATED time in ns (``t`` of the payloads in
 seconds, from 0 at the simulator's start; ``time_base = "sim"`` in ``titan.run``), so a
@@ -21,9 +20,8 @@ Writing: synchronously on the control path (``Recorder(synchronous=True)``): in 
 the simulator waits for the controller anyway, so nothing can be late and nothing is
 dropped; the cost shows in the run's ``realtime_factor``.
 
-States in ``/titan/gait``: ``standing_up`` for ``control.stand_up_s`` from the first tick,
-then the plan's mode mapped onto the daemon's states: stand -> ``standing``, pre_sway and
-walk -> ``walking``, post_sway -> ``stopping``.
+States in ``/titan/gait``: the daemon's (disabled, enabling, standing_up, standing,
+walking, stopping, damping); every change is logged to ``/titan/log``.
 
 Several runs (``energy``): one file per run, ``FILE`` ``stem.mcap`` becomes
 ``stem-<sway>.mcap`` in the same directory (:func:`run_paths`).
@@ -39,28 +37,14 @@ import time
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from titan_daemon.config import LEGS, Config
-from titan_daemon.control.kinematics import LegKinematics
 from titan_daemon.recording.writer import Recorder, RecorderLogHandler
-from titan_daemon.runtime.core import (
-    attitude_payload,
-    body_payload,
-    diagnostics_payload,
-    gait_payload,
-    joints_payload,
-    leg_odometry,
-    phi1_about_diagonal,
-    rotation_rpy,
-    telemetry_head,
-)
+from titan_daemon.runtime.core import diagnostics_payload, telemetry_head
 
 __all__ = [
     "SIM_TRUTH_SCHEMA",
     "SIM_TRUTH_STREAM",
     "ScenarioRecorder",
-    "record_scenario",
     "run_paths",
 ]
 
@@ -88,13 +72,6 @@ SIM_TRUTH_SCHEMA: dict[str, Any] = {
     "required": ["t", "seq", "schema", "body_pos_m", "body_rpy_rad", "com_pos_m"],
 }
 
-_STATE_OF_MODE = {
-    "stand": "standing",
-    "pre_sway": "walking",
-    "walk": "walking",
-    "post_sway": "stopping",
-}
-
 
 def _xyz(p: Any) -> dict[str, float]:
     return {"x": float(p[0]), "y": float(p[1]), "z": float(p[2])}
@@ -111,7 +88,8 @@ def run_paths(path: str | Path, labels: list[str] | tuple[str, ...]) -> dict[str
 
 
 class ScenarioRecorder:
-    """A ``run_walk`` observer that records every tick into one MCAP file (module doc).
+    """A :func:`titan_daemon.lockstep.walks.run_walk` observer: every tick into one MCAP
+    file (module doc).
 
     ``start()`` opens the file (raises :class:`RecorderError` for a bad path);
     ``close(result)`` writes the result as a last log record and finalises the file.
@@ -138,22 +116,12 @@ class ScenarioRecorder:
                 }
             },
         )
-        self.kin = LegKinematics.from_config(cfg)
-        self.names = tuple(j.name for j in cfg.joints)
-        self.gait = {
-            "speed_mps": cfg.gait.speed_mps,
-            "duty_factor": cfg.gait.duty_factor,
-            "cycle_s": cfg.gait.cycle_s,
-            "feedback": cfg.control.feedback,
-        }
         self.diag_period_s = 1.0 / cfg.zenoh.telemetry_rate_hz
         self.period_s = 1.0 / cfg.control.rate_hz
         self.ticks = 0
         self.write_s = 0.0  # wall time spent in this observer
         self._seq_diag = 0
         self._next_diag = -math.inf
-        self._t_first: float | None = None
-        self._yaw0: float | None = None
         self._state = ""
         self._handler: RecorderLogHandler | None = None
 
@@ -178,48 +146,20 @@ class ScenarioRecorder:
 
     # ------------------------------------------------------------------ per tick
 
-    def __call__(self, t: float, state: Any, plan: Any, targets: Any, rig: Any, truth: Any) -> None:
+    def __call__(self, t: float, daemon: Any, truth: Any) -> None:
         w0 = time.perf_counter()
         self._t_ns = t_ns = round(t * 1e9)
-        if self._t_first is None:
-            self._t_first = t
-        seq = self.ticks
         self.ticks += 1
-        head = telemetry_head(t, seq)
-        if t < self._t_first + self.cfg.control.stand_up_s:
-            srv_state = "standing_up"
-        else:
-            srv_state = _STATE_OF_MODE.get(plan.mode, plan.mode)
-        if srv_state != self._state:
+        core = daemon.core
+        state = core.state.value
+        if state != self._state:
             if self._state:
-                self.log(logging.INFO, f"state {self._state} -> {srv_state} (plan {plan.mode})")
-            self._state = srv_state
-        # Config joint order is LEGS order here, as LockstepRig.robot_state assumes.
-        q = state.q_rad.reshape(12)
-        rows = np.stack(targets.flat(), axis=1)
-        answered = np.array(
-            [s is not None and s.rx_time_s >= t - 1e-9 for s in rig.joints.last_states]
-        )
-        tau = state.tau_nm.reshape(12) if state.tau_nm is not None else np.zeros(12)
-        roll, pitch, yaw = state.roll_rad, state.pitch_rad, state.yaw_rad
-        rr, pr = state.roll_rate_radps, state.pitch_rate_radps
-        phi = phi1_about_diagonal(plan, roll, pitch, rr, pr) or (0.0, 0.0)
-        if self._yaw0 is None:
-            self._yaw0 = yaw
-        feet_body = self.kin.fk(state.q_rad)
-        est = leg_odometry(plan, feet_body, rotation_rpy(roll, pitch, yaw - self._yaw0))
-        payloads: dict[str, Any] = {
-            "joints": joints_payload(
-                head, self.names, q, state.qd_radps.reshape(12), tau, rows, answered
-            ),
-            "attitude": attitude_payload(
-                head, roll, pitch, yaw, rr, pr, phi[0], phi[1], not state.attitude_valid
-            ),
-            "body": body_payload(head, plan, est, feet_body),
-            "gait": gait_payload(head, srv_state, plan, self.gait, self.cfg.gait.sway, True),
-        }
+                mode = core.plan.mode if core.plan is not None else "none"
+                self.log(logging.INFO, f"state {self._state} -> {state} (plan {mode})")
+            self._state = state
+        payloads: dict[str, Any] = core.payloads(t)  # the daemon's own, as it publishes them
         payloads[SIM_TRUTH_STREAM] = {
-            **head,
+            **telemetry_head(t, self.ticks - 1),
             "body_pos_m": _xyz(truth.body_pos_m),
             "body_rpy_rad": [float(v) for v in truth.body_rpy_rad],
             "com_pos_m": _xyz(truth.com_pos_m),
@@ -228,11 +168,12 @@ class ScenarioRecorder:
         }
         if t >= self._next_diag:
             self._next_diag = t + self.diag_period_s - 1e-9
-            payloads["diagnostics"] = self._diagnostics(t, rig)
+            payloads["diagnostics"] = self._diagnostics(t, daemon)
         self.recorder.record(t_ns, payloads)
         self.write_s += time.perf_counter() - w0
 
-    def _diagnostics(self, t: float, rig: Any) -> dict[str, Any]:
+    def _diagnostics(self, t: float, daemon: Any) -> dict[str, Any]:
+        rig = daemon.rig
         seq = self._seq_diag
         self._seq_diag += 1
         p = self.period_s  # lockstep: every period is exactly one control period of sim time
@@ -252,44 +193,5 @@ class ScenarioRecorder:
             rig.joints.diagnostics()["joints"],
             rig.reader.diagnostics(rig.now()),
             {"recorder": self.recorder.dropped},
-            [],
+            list(daemon.core.sm.faults),
         )
-
-
-def record_scenario(
-    cfg: Config,
-    name: str,
-    path: str | Path,
-    duration_s: float | None = None,
-    progress: bool = False,
-) -> dict[str, Any]:
-    """Run scenario ``name`` as :func:`titan_daemon.lockstep.scenario.run_scenario` does, recording
-    each run to MCAP (``energy``: one file per body trajectory, see :func:`run_paths`).
-    The result gets ``mcap`` (the file) per run. Raises :class:`RecorderError` for a bad
-    path before anything runs and ValueError for a scenario that cannot be recorded."""
-    from titan_daemon.lockstep import scenario as sc
-
-    labels = sc.recording_labels(name)
-    if labels is None:
-        raise ValueError(f"scenario {name!r} cannot be recorded (--mcap): it is many runs")
-    paths = run_paths(path, labels)
-    for p in paths.values():
-        Recorder.check_path(p)
-    recorders: dict[str, ScenarioRecorder] = {}
-
-    def observer_for(label: str, c: Config, run_name: str) -> ScenarioRecorder:
-        recorders[label] = ScenarioRecorder(c, paths[label], scenario=run_name).start()
-        return recorders[label]
-
-    out: dict[str, Any] | None = None
-    try:
-        out = sc.run_scenario(cfg, name, duration_s, progress, observer_for=observer_for)
-    finally:
-        results = [] if out is None else out.get("runs", [out])
-        for i, (label, rec) in enumerate(recorders.items()):
-            result = results[i] if i < len(results) else None  # None: the run failed
-            if result is not None:
-                result["mcap"] = str(paths[label])
-                result["mcap_write_s"] = rec.write_s
-            rec.close(result)
-    return out
