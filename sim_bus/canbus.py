@@ -19,9 +19,9 @@ from collections.abc import Sequence
 
 import can
 
-from .vbus import VIRTUAL_INTERFACE, RxQueue, VirtualEnd
+from .vbus import VIRTUAL_INTERFACE, VirtualEnd
 
-__all__ = ["IN_PROCESS", "SimEnd", "open_ends", "put_unbounded", "unique_virtual_channels"]
+__all__ = ["IN_PROCESS", "SimEnd", "open_ends", "unique_virtual_channels"]
 
 IN_PROCESS = frozenset({"virtual", VIRTUAL_INTERFACE})
 """Interface names that mean the in-process channels of :mod:`sim_bus.vbus`."""
@@ -154,13 +154,6 @@ class SimEnd:
 
     def shutdown(self) -> None:
         self.bus.shutdown()
-
-
-def put_unbounded(q: RxQueue, msgs: list[can.Message]) -> None:
-    """Append msgs to the receive queue of an in-process end under one lock (waking its
-    reader only if one waits); the queue of a ``titan-virtual`` bus is unbounded unless
-    it was opened with ``rx_queue_size``."""
-    q.put(msgs)
 
 
 def _rx_message(

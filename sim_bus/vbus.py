@@ -142,10 +142,6 @@ class VirtualEnd(can.BusABC):
         if not self._open:
             raise can.CanOperationError("Cannot operate on a closed bus")
 
-    # The name python-can's ``virtual`` bus gives this check: the lockstep rig's wrapper
-    # (titan_daemon.lockstep.scenario.LockstepBus) calls it on its inner bus.
-    _check_if_open = _ensure_open
-
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
         self._ensure_open()
         return self.queue.get(timeout), False  # BusABC.recv applies the filters

@@ -38,6 +38,7 @@ from pathlib import Path
 from typing import Any
 
 from titan_daemon.config import LEGS, Config
+from titan_daemon.control.vectors import xyz
 from titan_daemon.recording.writer import Recorder, RecorderLogHandler
 from titan_daemon.runtime.core import diagnostics_payload, telemetry_head
 
@@ -71,10 +72,6 @@ SIM_TRUTH_SCHEMA: dict[str, Any] = {
     },
     "required": ["t", "seq", "schema", "body_pos_m", "body_rpy_rad", "com_pos_m"],
 }
-
-
-def _xyz(p: Any) -> dict[str, float]:
-    return {"x": float(p[0]), "y": float(p[1]), "z": float(p[2])}
 
 
 def run_paths(path: str | Path, labels: list[str] | tuple[str, ...]) -> dict[str, Path]:
@@ -160,10 +157,10 @@ class ScenarioRecorder:
         payloads: dict[str, Any] = core.payloads(t)  # the daemon's own, as it publishes them
         payloads[SIM_TRUTH_STREAM] = {
             **telemetry_head(t, self.ticks - 1),
-            "body_pos_m": _xyz(truth.body_pos_m),
+            "body_pos_m": xyz(truth.body_pos_m),
             "body_rpy_rad": [float(v) for v in truth.body_rpy_rad],
-            "com_pos_m": _xyz(truth.com_pos_m),
-            "feet": {leg: _xyz(f) for leg, f in zip(LEGS, truth.foot_pos_m, strict=True)},
+            "com_pos_m": xyz(truth.com_pos_m),
+            "feet": {leg: xyz(f) for leg, f in zip(LEGS, truth.foot_pos_m, strict=True)},
             "foot_contact": [bool(c) for c in truth.foot_contact],
         }
         if t >= self._next_diag:

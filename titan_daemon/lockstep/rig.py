@@ -38,10 +38,7 @@ class LockstepBus:
     """
 
     def __init__(self, inner: Any) -> None:
-        from sim_bus.canbus import put_unbounded
-
-        self._put = put_unbounded  # the simulator's own hand-over into a receive queue
-        self.inner = inner
+        self.inner = inner  # a sim_bus.vbus.VirtualEnd: the simulator's in-process channel
         self.channel_info = f"lockstep {inner.channel_info}"
         self._r, self._w = os.pipe()
         self._closed = False
@@ -50,27 +47,23 @@ class LockstepBus:
         return self._r
 
     def recv(self, timeout: float | None = None) -> Any:
-        # Lockstep is single-threaded and nobody blocks on these queues: pop the virtual
-        # bus's deque directly (VirtualBus.recv's queue.get costs a lock and a condition
-        # per frame); with filters set, python-can's own recv applies them.
+        # Lockstep is single-threaded and nobody blocks: without filters take the frame
+        # from the end's queue at once (BusABC.recv's bookkeeping per frame is a third of
+        # the drivers' receive cost); with filters, python-can's recv applies them.
         inner = self.inner
         if inner.filters:
-            return inner.recv(0)
-        dq = inner.queue.queue
-        return dq.popleft() if dq else None
+            return inner.recv(0.0)
+        return inner.queue.get(0.0)
 
     def send(self, msg: Any, timeout: float | None = None) -> None:
-        # VirtualBus.send deep-copies the frame for every receiver; the drivers build a
-        # fresh Message per frame and the simulator is the only receiver, so hand it over.
+        # The drivers build a fresh Message per frame and the simulator is the only
+        # receiver: hand the object itself over as a received frame (no copy).
         if self._closed:
             raise can.CanOperationError("lockstep bus is shut down")
-        inner = self.inner
-        msg.channel = inner.channel_id
+        msg.channel = self.inner.channel_id
         msg.is_rx = True
-        own = inner.queue
-        for q in inner.channel:
-            if q is not own:
-                self._put(q, [msg])
+        if self.inner.send_batch([msg]):
+            raise can.CanOperationError("the simulator's receive queue is full")
 
     def set_filters(self, filters: Any = None) -> None:
         self.inner.set_filters(filters)
@@ -92,9 +85,7 @@ class LockstepRig:
     exchange (:meth:`tick`, :meth:`enable`, :meth:`disable`) is one control period."""
 
     def __init__(self, cfg: Config) -> None:
-        from drivers.bus import BusManager
-        from drivers.joint_bus import JointBus
-        from drivers.sensors import SensorReader
+        from drivers.robot_buses import RobotBuses
         from sim_bus.robot import SimRobot
 
         cfg = dataclasses.replace(cfg, can=dataclasses.replace(cfg.can, interface="virtual"))
@@ -106,11 +97,9 @@ class LockstepRig:
         def factory(_interface: str, channel: str, _filters: Any) -> LockstepBus:
             return LockstepBus(self.sim.open_host_bus(channel))
 
-        self.buses = BusManager(cfg.can, bus_factory=factory, clock=clock)
+        robot = RobotBuses.create(cfg, bus_factory=factory, clock=clock)
+        self.buses, self.joints, self.reader = robot.buses, robot.joints, robot.reader
         self._channels = list(self.buses.channels.values())
-        self.joints = JointBus(cfg, self.buses, damping_kd=cfg.control.damping_kd)
-        self.reader = SensorReader(cfg.sensors, clock=clock)
-        self.reader.attach(self.buses)
         self.period_s = 1.0 / cfg.control.rate_hz
         self._bus_off_counts: dict[str, int] = {}
 
