@@ -176,9 +176,17 @@ def test_other_body_trajectories_walk_too(sway):
         assert max(abs(x) for x in dist) < 1e-9
 
 
-def test_generalized_trot_duty_065_keeps_the_zmp_on_the_carrying_diagonal():
+def test_generalized_trot_duty_065_half_cycle_sway_keeps_the_zmp_on_the_carrying_diagonal():
+    """gait.sway_window = half: the sway over the whole half cycle (the default two_leg
+    window is tests/unit/test_trot_generalized.py)."""
     _cfg, _, _, _, plans, faults = run_plan(
-        ["gait.duty_factor=0.65", "gait.cycle_s=3.0", "gait.speed_mps=0.05"], walk_s=6.0
+        [
+            "gait.duty_factor=0.65",
+            "gait.cycle_s=3.0",
+            "gait.speed_mps=0.05",
+            "gait.sway_window=half",
+        ],
+        walk_s=6.0,
     )
     assert not faults
     walk = [p for p, _ in plans if p.mode == "walk"]

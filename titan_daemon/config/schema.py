@@ -162,6 +162,13 @@ class GaitConfig:
         "as a point mass (the paper's model)",
         choices=("com", "body"),
     )
+    sway_window: str = key(
+        "two_leg",
+        "generalized trot (duty factor > 0.5): the sway over the two-leg window of each half "
+        "cycle and a shift between the diagonals in the three-leg phases (two_leg), or the "
+        "sway over the whole half cycle (half)",
+        choices=("two_leg", "half"),
+    )
     pattern: str = key(
         "generalized",
         "generalized trot (duty factor 0.5..0.75) or intermittent trot",

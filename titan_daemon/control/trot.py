@@ -61,6 +61,18 @@ parts advance at the mean speed V, so a cycle is still V T and the footholds are
 trot's. There is no carrying diagonal in the four-leg phases (``support_diagonal`` None,
 so the attitude feedback rests there). At beta = 0.5 it is the trot.
 
+Generalized trot with a duty factor above 0.5 (``gait.sway_window = two_leg``, the
+default): each half cycle is three-leg support for (beta - 0.5) T (the front leg of the
+stepping pair swings), two-leg support for (1.5 - 2 beta) T, three-leg support again. The
+centre of mass follows the sway built for the two-leg window (as in the intermittent
+trot, with the window delayed by (beta - 0.5) T in the half cycle), and a quintic shifts it
+from one diagonal's sway to the next through the two three-leg phases around each
+half-cycle boundary: the ZMP leaves the diagonal (an edge of the support triangle) into
+the triangle. With ``half`` the sway covers the whole half cycle and the ZMP stays on the
+diagonal throughout; its swing is several times larger (it grows with the phase length),
+and at duty 0.65, T 3 s the rear support knee needs more torque than TITAN-VIII's joints
+give. Below 0.05 T (the crawl, beta 0.75) the window is kept at 0.05 T.
+
 Feed-forward torque (``control.gravity_feedforward``, ``control.dynamic_feedforward``):
 the ground carries the whole robot, M (g + planned CoM acceleration); the support feet
 share that force in proportion to their load for a centre of pressure at the plan's ZMP
@@ -471,6 +483,9 @@ class _WalkTable:
         return out
 
 
+_MIN_WINDOW = 0.05  # the shortest two-leg sway window of the generalized trot, in cycles
+
+
 @dataclass
 class _Walk:
     schedule: GaitSchedule
@@ -498,6 +513,9 @@ class _Walk:
     # time since sway_s, in the same phase frame as the sway. None: the sway fills the half.
     sway_s: float = 0.0
     shift: tuple | None = None
+    # Generalized trot: the two-leg window of a half cycle begins (beta - 0.5) T after its
+    # start; the CoM's phase clock runs this much behind the walk's (0 otherwise).
+    sway_delay: float = 0.0
 
 
 @dataclass
@@ -576,7 +594,16 @@ class TrotController:
         # The sway covers the two-leg support of each half cycle: all of it in the
         # generalized trot, (1 - beta) T in the intermittent trot (module doc).
         intermittent = g.pattern == "intermittent" and beta > 0.5
-        sway_s = (1.0 - beta) * T if intermittent else T / 2.0
+        window = g.pattern == "generalized" and beta > 0.5 and g.sway_window == "two_leg"
+        if intermittent:
+            sway_s = (1.0 - beta) * T
+        elif window:
+            # At beta = 0.75 (the crawl) the window closes: a short sway across the diagonal
+            # at the half-cycle's middle keeps the shift's end states well defined.
+            sway_s = max((1.5 - 2.0 * beta) * T, _MIN_WINDOW * T)
+        else:
+            sway_s = T / 2.0
+        intermittent = intermittent or window  # both: sway, then a shift between diagonals
         traj = None
         coef = None
         if kind != "none" and V > 0:
@@ -594,6 +621,7 @@ class TrotController:
             stroke = L / 2.0
         w = _Walk(schedule, traj, c0, stroke, V, t, start, feet0, H, coef)
         w.sway_s = sway_s
+        w.sway_delay = (T / 2.0 - sway_s) / 2.0 if window else 0.0
         if intermittent and coef is not None:
             # Four-leg shift: from the sway's end on this phase's diagonal to the next
             # phase's start (phase 0's start mirrored in y, one stroke ahead).
@@ -650,6 +678,7 @@ class TrotController:
             x = w.c0 - w.stroke / 2.0 + w.speed * tau
             return [x, 0.0, w.com_height], [w.speed, 0.0, 0.0], [0.0, 0.0, 0.0]
         half = w.schedule.cycle_s / 2.0
+        tau = tau - w.sway_delay
         k = math.floor(tau / half)
         tp = tau - k * half
         if tp < 0.0:
