@@ -132,14 +132,14 @@ def rough_heights(seed: int, amplitude_m: float, nrow: int, ncol: int) -> np.nda
 
 
 def build_model(cfg: Config) -> mujoco.MjModel:
-    """Compile the plant model with the config's timestep, terrain and torque ranges."""
+    """Compile the plant model with the config's timestep, terrain and actuator torque limits."""
     sim = cfg.sim
     spec = mujoco.MjSpec.from_file(str(MODEL_PATH))
     spec.option.timestep = sim.physics_dt_s
     for j in cfg.joints:
         r = cfg.joint_ranges(j)
-        lo, hi = (r.t_min_nm, r.t_max_nm) if j.direction > 0 else (-r.t_max_nm, -r.t_min_nm)
-        spec.actuator(j.name).forcerange = [lo, hi]
+        # the actuator's physical limit, not the protocol's quantisation range
+        spec.actuator(j.name).forcerange = [-r.peak_torque_nm, r.peak_torque_nm]
     if sim.terrain == "step":
         _add_step(spec, sim)
     elif sim.terrain == "rough":

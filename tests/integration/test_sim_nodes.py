@@ -95,7 +95,7 @@ def _expected_torque(cmd, q, qd, d, off, t_lo, t_hi):
 
 @pytest.mark.parametrize("i", [0, 1, 5, 11])
 def test_pd_law_with_feed_forward_and_torque_limit(make, i):
-    sim, host = make(*MAPPED, "actuator.t_max_nm=12.0", "actuator.t_min_nm=-12.0")
+    sim, host = make(*MAPPED, "actuator.peak_torque_nm=12.0", "actuator.continuous_torque_nm=6.0")
     _enable(sim, host)
     j = sim.cfg.joints[i]
     codec = host.codecs[i]

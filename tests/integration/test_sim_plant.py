@@ -223,12 +223,17 @@ def test_soles_stay_parallel_to_the_body():
         assert float(zf @ zt) == pytest.approx(1.0, abs=1e-4)
 
 
-def test_torque_is_limited_to_the_mit_t_range():
-    plant = _plant("actuator.t_max_nm=5.0", "actuator.t_min_nm=-5.0")
+def test_torque_is_limited_to_the_actuator_peak_torque():
+    plant = _plant("actuator.peak_torque_nm=5.0", "actuator.continuous_torque_nm=5.0")
     plant.set_drive([0.0] * 12, [0.0] * 12, [100.0] * 12)
     mujoco.mj_forward(plant.model, plant.data)
     _, _, tau = plant.joint_state()
     np.testing.assert_allclose(tau, 5.0)
+    # the protocol's quantisation range is no limit of the plant
+    wide = _plant("actuator.t_max_nm=36.0", "actuator.t_min_nm=-36.0")
+    wide.set_drive([0.0] * 12, [0.0] * 12, [100.0] * 12)
+    mujoco.mj_forward(wide.model, wide.data)
+    np.testing.assert_allclose(wide.joint_state()[2], 18.0)
 
 
 def test_step_terrain_has_the_configured_height_position_and_lean():

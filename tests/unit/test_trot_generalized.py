@@ -141,3 +141,16 @@ def test_feedforward_torque_of_the_two_leg_window_is_far_below_the_half_cycle_sw
         float(np.max(np.abs(tg.tau_ff_nm))) for tg, _ in _walk(0.65, 3.0, "half", cycles=2)[1]
     )
     assert two < 14.0 < 19.0 < half
+
+
+def test_the_pre_sway_of_a_long_cycle_stays_near_the_stance():
+    """Duty 0.5, T 10 s (the paper's step experiment): the pre-sway lasts
+    gait.transition_max_s, and the body stays within the sway's own lateral range (a
+    quintic over the whole cycle reached 0.36 m sideways)."""
+    cfg = load_config(None, ["gait.cycle_s=10", "gait.speed_mps=0.01"])
+    ctl = TrotController(cfg)
+    start = ctl.start_walk(0.0)
+    assert start == pytest.approx(cfg.gait.transition_max_s)
+    ys = [ctl.plan(t).body_m[1] for t in np.linspace(0.0, start + 10.0, 800)]
+    pre = [ctl.plan(t).body_m[1] for t in np.linspace(0.0, start, 200)]
+    assert max(abs(y) for y in pre) <= max(abs(y) for y in ys) + 1e-9 < 0.06

@@ -149,6 +149,22 @@ class GaitConfig:
     cycle_s: float = key(1.0, "walking cycle T", min=0.1, max=60, min_exclusive=True)
     speed_mps: float = key(0.2, "commanded mean walking speed V = L/T", min=0.0, max=1.0)
     lift_height_m: float = key(0.05, "swing foot lift height", min=0.0, max=0.3)
+    transition_max_s: float = key(
+        1.5,
+        "longest four-leg pre-sway before a walk and post-sway after it: they last "
+        "min(cycle_s, this) (a quintic over a long cycle swings the body far off the "
+        "stance to reach the sway's start acceleration)",
+        min=0.1,
+        max=60.0,
+    )
+    max_torque_fraction: float = key(
+        0.9,
+        "a walk is refused when its feedforward torque of any joint exceeds this fraction "
+        "of the joint's actuator.peak_torque_nm (the rest is the PD loop's and the "
+        "feedback's), or its rms over a cycle exceeds actuator.continuous_torque_nm",
+        min=0.1,
+        max=1.0,
+    )
     sway: str = key(
         "3d",
         "body trajectory: 3d = lateral+longitudinal+vertical (optimum), "
@@ -218,8 +234,23 @@ class GaitConfig:
 
 @dataclass(frozen=True)
 class ActuatorConfig:
-    """MIT-protocol quantisation ranges shared by all joints unless a joint overrides
-    them (values of the mini-cheetah SPIne; check your firmware)."""
+    """The joint modules, shared by all joints unless a joint overrides them: their torque
+    limits (physics: the motor, gearing and driver; the simulator's actuators and the
+    planner's feasibility check use them) and the MIT protocol's quantisation ranges
+    (encoding only; values of the mini-cheetah SPIne, check your firmware). TITAN-VIII's
+    torques are not published: 18 N m peak and 9 N m continuous are an approximation of
+    joint modules of this size."""
+
+    peak_torque_nm: float = key(
+        18.0, "peak joint torque the actuator delivers (either sign)", min=0.1, max=1000.0
+    )
+    continuous_torque_nm: float = key(
+        9.0,
+        "torque the actuator sustains without overheating: the limit of the rms feedforward "
+        "torque over a gait cycle",
+        min=0.1,
+        max=1000.0,
+    )
 
     p_min_rad: float = key(-12.5, "position range minimum")
     p_max_rad: float = key(12.5, "position range maximum")
@@ -242,6 +273,20 @@ class ActuatorConfig:
         ):
             if getattr(self, lo) >= getattr(self, hi):
                 yield (hi, getattr(self, hi), f"must be greater than {lo} = {getattr(self, lo)}")
+        if self.continuous_torque_nm > self.peak_torque_nm:
+            yield (
+                "continuous_torque_nm",
+                self.continuous_torque_nm,
+                f"must be at most peak_torque_nm = {self.peak_torque_nm}",
+            )
+        reach = min(self.t_max_nm, -self.t_min_nm)
+        if self.peak_torque_nm > reach:
+            yield (
+                "peak_torque_nm",
+                self.peak_torque_nm,
+                f"must be within the protocol's torque range (t_min_nm = {self.t_min_nm}, "
+                f"t_max_nm = {self.t_max_nm}), which replies report torque in",
+            )
 
 
 @dataclass(frozen=True)

@@ -40,14 +40,16 @@ intermittent trot):
   and interpolated at run time (:class:`_WalkTable`).
 * Start and stop in four-leg support. The sway trajectory does not start from rest
   (at a support switch the body already moves at about V and sits off the axis by the
-  sway amplitude), so the walk begins with a four-leg "pre-sway" of one cycle: a quintic
-  in each axis from rest to the first phase's initial position, velocity and
-  acceleration. A stop request ends the walk at the next half-cycle boundary (all feet
-  down) and a four-leg "post-sway" of one cycle brings the body from its state there
-  to rest. Both are statically stable (four feet down) and continuous in position,
-  velocity and acceleration. (The paper's constant-acceleration a2x phases keep
-  ydot = 0 at the switches and so do not join the periodic walk continuously in y; see
-  the closing note of the feedforward issue.)
+  sway amplitude), so the walk begins with a four-leg "pre-sway" of min(T,
+  ``gait.transition_max_s``): a quintic in each axis from rest to the first phase's
+  initial position, velocity and acceleration (over a whole long cycle the quintic's
+  reach for the end acceleration, which grows as a T^2, would swing the body far off the
+  stance: 0.36 m sideways at T = 10 s). A stop request ends the walk at the next
+  half-cycle boundary (all feet down) and a four-leg "post-sway" of the same length
+  brings the body from its state there to rest. Both are statically stable (four feet
+  down) and continuous in position, velocity and acceleration. (The paper's
+  constant-acceleration a2x phases keep ydot = 0 at the switches and so do not join the
+  periodic walk continuously in y.)
 
 Intermittent trot (``gait.pattern = intermittent``, gait.py): each half cycle is two-leg
 support for (1 - beta) T (the stepping pair swings together), then four-leg support for
@@ -559,6 +561,10 @@ class TrotController:
         self._stand_feet = feet
         self._walk: _Walk | None = None
 
+    def transition_s(self, cycle_s: float) -> float:
+        """Duration of the four-leg pre-sway before a walk and post-sway after it, s."""
+        return min(cycle_s, self.cfg.gait.transition_max_s)
+
     @property
     def walking(self) -> bool:
         """A walk is planned and not yet finished (pre-sway, walk or post-sway)."""
@@ -582,7 +588,7 @@ class TrotController:
         beta = g.duty_factor if duty_factor is None else float(duty_factor)
         T = g.cycle_s if cycle_s is None else float(cycle_s)
         kind = g.sway if sway is None else sway
-        start = t + T  # one cycle of pre-sway
+        start = t + self.transition_s(T)  # the four-leg pre-sway
         schedule = GaitSchedule(pattern=g.pattern, duty_factor=beta, cycle_s=T, start_s=start)
         feet0 = self._stand_feet.copy()
         # Phase 0 is carried by the pair that does not step first (PAIRS[1]: fr, rl).
@@ -666,7 +672,7 @@ class TrotController:
             p, v, a, _, _, _, row = self._walk_state(w, w.stop - w.start)
             w.post = (p, v, a)
             w.post_offset = np.array(row[:3])
-        return w.stop + w.schedule.cycle_s
+        return w.stop + self.transition_s(w.schedule.cycle_s)
 
     # ---------------------------------------------------------------- plan
 
@@ -851,10 +857,11 @@ class TrotController:
             return self._static_plan(
                 t, "stand", self._stand_body, zero3, zero3, w.feet0, self.stand_offset
             ), None
+        D = self.transition_s(T)
         if t < w.start:  # pre-sway from rest
             p1, v1, a1, _, _, _, _ = self._walk_state(w, 0.0)
-            s = (t - w.pre_start) / T
-            p, v, a = quintic(self._stand_body, zero3, zero3, p1, v1, a1, T, t - w.pre_start)
+            s = (t - w.pre_start) / D
+            p, v, a = quintic(self._stand_body, zero3, zero3, p1, v1, a1, D, t - w.pre_start)
             off = self.stand_offset + s * (w.start_offset - self.stand_offset)
             return self._static_plan(t, "pre_sway", p, v, a, w.feet0, off), None
         if w.stop is not None and t >= w.stop:  # post-sway to rest, then stand
@@ -864,13 +871,13 @@ class TrotController:
             )
             # Come to rest centred over the four feet (a symmetric stand to start from).
             rest = np.array([feet[:, 0].mean(), feet[:, 1].mean(), self.height_m])
-            if t >= w.stop + T:
+            if t >= w.stop + D:
                 self._stand_body, self._stand_feet, self._walk = rest, feet, None
                 return self._static_plan(
                     t, "stand", rest, zero3, zero3, feet, self.stand_offset
                 ), None
-            s = (t - w.stop) / T
-            p, v, a = quintic(p0, v0, a0, rest, zero3, zero3, T, t - w.stop)
+            s = (t - w.stop) / D
+            p, v, a = quintic(p0, v0, a0, rest, zero3, zero3, D, t - w.stop)
             off = w.post_offset + s * (self.stand_offset - w.post_offset)
             return self._static_plan(t, "post_sway", p, v, a, feet, off), None
         # walking
