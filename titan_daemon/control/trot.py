@@ -40,14 +40,16 @@ intermittent trot):
   and interpolated at run time (:class:`_WalkTable`).
 * Start and stop in four-leg support. The sway trajectory does not start from rest
   (at a support switch the body already moves at about V and sits off the axis by the
-  sway amplitude), so the walk begins with a four-leg "pre-sway" of one cycle: a quintic
-  in each axis from rest to the first phase's initial position, velocity and
-  acceleration. A stop request ends the walk at the next half-cycle boundary (all feet
-  down) and a four-leg "post-sway" of one cycle brings the body from its state there
-  to rest. Both are statically stable (four feet down) and continuous in position,
-  velocity and acceleration. (The paper's constant-acceleration a2x phases keep
-  ydot = 0 at the switches and so do not join the periodic walk continuously in y; see
-  the closing note of the feedforward issue.)
+  sway amplitude), so the walk begins with a four-leg "pre-sway" of min(T,
+  ``gait.transition_max_s``): a quintic in each axis from rest to the first phase's
+  initial position, velocity and acceleration (over a whole long cycle the quintic's
+  reach for the end acceleration, which grows as a T^2, would swing the body far off the
+  stance: 0.36 m sideways at T = 10 s). A stop request ends the walk at the next
+  half-cycle boundary (all feet down) and a four-leg "post-sway" of the same length
+  brings the body from its state there to rest. Both are statically stable (four feet
+  down) and continuous in position, velocity and acceleration. (The paper's
+  constant-acceleration a2x phases keep ydot = 0 at the switches and so do not join the
+  periodic walk continuously in y.)
 
 Intermittent trot (``gait.pattern = intermittent``, gait.py): each half cycle is two-leg
 support for (1 - beta) T (the stepping pair swings together), then four-leg support for
@@ -60,6 +62,18 @@ continuous in position, velocity and acceleration, the ZMP inside the four soles
 parts advance at the mean speed V, so a cycle is still V T and the footholds are the
 trot's. There is no carrying diagonal in the four-leg phases (``support_diagonal`` None,
 so the attitude feedback rests there). At beta = 0.5 it is the trot.
+
+Generalized trot with a duty factor above 0.5 (``gait.sway_window = two_leg``, the
+default): each half cycle is three-leg support for (beta - 0.5) T (the front leg of the
+stepping pair swings), two-leg support for (1.5 - 2 beta) T, three-leg support again. The
+centre of mass follows the sway built for the two-leg window (as in the intermittent
+trot, with the window delayed by (beta - 0.5) T in the half cycle), and a quintic shifts it
+from one diagonal's sway to the next through the two three-leg phases around each
+half-cycle boundary: the ZMP leaves the diagonal (an edge of the support triangle) into
+the triangle. With ``half`` the sway covers the whole half cycle and the ZMP stays on the
+diagonal throughout; its swing is several times larger (it grows with the phase length),
+and at duty 0.65, T 3 s the rear support knee needs more torque than TITAN-VIII's joints
+give. Below 0.05 T (the crawl, beta 0.75) the window is kept at 0.05 T.
 
 Feed-forward torque (``control.gravity_feedforward``, ``control.dynamic_feedforward``):
 the ground carries the whole robot, M (g + planned CoM acceleration); the support feet
@@ -485,6 +499,9 @@ class _WalkTable:
         return out
 
 
+_MIN_WINDOW = 0.05  # the shortest two-leg sway window of the generalized trot, in cycles
+
+
 @dataclass
 class _Walk:
     schedule: GaitSchedule
@@ -512,6 +529,9 @@ class _Walk:
     # time since sway_s, in the same phase frame as the sway. None: the sway fills the half.
     sway_s: float = 0.0
     shift: tuple | None = None
+    # Generalized trot: the two-leg window of a half cycle begins (beta - 0.5) T after its
+    # start; the CoM's phase clock runs this much behind the walk's (0 otherwise).
+    sway_delay: float = 0.0
 
 
 @dataclass
@@ -556,6 +576,10 @@ class TrotController:
         self._stand_feet = feet
         self._walk: _Walk | None = None
 
+    def transition_s(self, cycle_s: float) -> float:
+        """Duration of the four-leg pre-sway before a walk and post-sway after it, s."""
+        return min(cycle_s, self.cfg.gait.transition_max_s)
+
     @property
     def stand_body_m(self) -> np.ndarray:
         """The body centre of the current stand (world frame; a copy)."""
@@ -589,7 +613,7 @@ class TrotController:
         beta = g.duty_factor if duty_factor is None else float(duty_factor)
         T = g.cycle_s if cycle_s is None else float(cycle_s)
         kind = g.sway if sway is None else sway
-        start = t + T  # one cycle of pre-sway
+        start = t + self.transition_s(T)  # the four-leg pre-sway
         schedule = GaitSchedule(pattern=g.pattern, duty_factor=beta, cycle_s=T, start_s=start)
         feet0 = self._stand_feet.copy()
         # Phase 0 is carried by the pair that does not step first (PAIRS[1]: fr, rl).
@@ -601,7 +625,16 @@ class TrotController:
         # The sway covers the two-leg support of each half cycle: all of it in the
         # generalized trot, (1 - beta) T in the intermittent trot (module doc).
         intermittent = g.pattern == "intermittent" and beta > 0.5
-        sway_s = (1.0 - beta) * T if intermittent else T / 2.0
+        window = g.pattern == "generalized" and beta > 0.5 and g.sway_window == "two_leg"
+        if intermittent:
+            sway_s = (1.0 - beta) * T
+        elif window:
+            # At beta = 0.75 (the crawl) the window closes: a short sway across the diagonal
+            # at the half-cycle's middle keeps the shift's end states well defined.
+            sway_s = max((1.5 - 2.0 * beta) * T, _MIN_WINDOW * T)
+        else:
+            sway_s = T / 2.0
+        intermittent = intermittent or window  # both: sway, then a shift between diagonals
         traj = None
         coef = None
         if kind != "none" and V > 0:
@@ -619,6 +652,7 @@ class TrotController:
             stroke = L / 2.0
         w = _Walk(schedule, traj, c0, stroke, V, t, start, feet0, H, coef)
         w.sway_s = sway_s
+        w.sway_delay = (T / 2.0 - sway_s) / 2.0 if window else 0.0
         if intermittent and coef is not None:
             # Four-leg shift: from the sway's end on this phase's diagonal to the next
             # phase's start (phase 0's start mirrored in y, one stroke ahead).
@@ -663,7 +697,7 @@ class TrotController:
             p, v, a, _, _, _, row = self._walk_state(w, w.stop - w.start)
             w.post = (p, v, a)
             w.post_offset = np.array(row[:3])
-        return w.stop + w.schedule.cycle_s
+        return w.stop + self.transition_s(w.schedule.cycle_s)
 
     # ---------------------------------------------------------------- plan
 
@@ -675,6 +709,7 @@ class TrotController:
             x = w.c0 - w.stroke / 2.0 + w.speed * tau
             return [x, 0.0, w.com_height], [w.speed, 0.0, 0.0], [0.0, 0.0, 0.0]
         half = w.schedule.cycle_s / 2.0
+        tau = tau - w.sway_delay
         k = math.floor(tau / half)
         tp = tau - k * half
         if tp < 0.0:
@@ -851,10 +886,11 @@ class TrotController:
             return self._static_plan(
                 t, "stand", self._stand_body, zero3, zero3, w.feet0, self.stand_offset
             ), None
+        D = self.transition_s(T)
         if t < w.start:  # pre-sway from rest
             p1, v1, a1, _, _, _, _ = self._walk_state(w, 0.0)
-            s = (t - w.pre_start) / T
-            p, v, a = quintic(self._stand_body, zero3, zero3, p1, v1, a1, T, t - w.pre_start)
+            s = (t - w.pre_start) / D
+            p, v, a = quintic(self._stand_body, zero3, zero3, p1, v1, a1, D, t - w.pre_start)
             off = self.stand_offset + s * (w.start_offset - self.stand_offset)
             return self._static_plan(t, "pre_sway", p, v, a, w.feet0, off), None
         if w.stop is not None and t >= w.stop:  # post-sway to rest, then stand
@@ -864,13 +900,13 @@ class TrotController:
             )
             # Come to rest centred over the four feet (a symmetric stand to start from).
             rest = np.array([feet[:, 0].mean(), feet[:, 1].mean(), self.height_m])
-            if t >= w.stop + T:
+            if t >= w.stop + D:
                 self._stand_body, self._stand_feet, self._walk = rest, feet, None
                 return self._static_plan(
                     t, "stand", rest, zero3, zero3, feet, self.stand_offset
                 ), None
-            s = (t - w.stop) / T
-            p, v, a = quintic(p0, v0, a0, rest, zero3, zero3, T, t - w.stop)
+            s = (t - w.stop) / D
+            p, v, a = quintic(p0, v0, a0, rest, zero3, zero3, D, t - w.stop)
             off = w.post_offset + s * (self.stand_offset - w.post_offset)
             return self._static_plan(t, "post_sway", p, v, a, feet, off), None
         # walking
