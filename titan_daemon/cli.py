@@ -13,7 +13,13 @@ import sys
 from collections.abc import Sequence
 
 from titan_daemon import __version__
-from titan_daemon.config import ConfigError, load_config, reference_markdown, to_toml
+from titan_daemon.config import (
+    SIM_CONFIG_PATH,
+    ConfigError,
+    load_config,
+    reference_markdown,
+    to_toml,
+)
 from titan_daemon.lockstep import scenario
 from titan_daemon.paper import section2
 from titan_daemon.recording import logtools
@@ -30,12 +36,16 @@ def _check_config(args: argparse.Namespace) -> int:
     if args.keys:
         sys.stdout.write(reference_markdown())
         return 0
-    if args.path is None:
-        print("titan-daemon check-config: give PATH (or --keys)", file=sys.stderr)
+    if args.sim and args.path is not None:
+        print("titan-daemon check-config: give PATH or --sim, not both", file=sys.stderr)
         return EXIT_CONFIG
-    cfg = load_config(args.path, args.overrides)
+    path = SIM_CONFIG_PATH if args.sim else args.path
+    if path is None:
+        print("titan-daemon check-config: give PATH (or --sim, or --keys)", file=sys.stderr)
+        return EXIT_CONFIG
+    cfg = load_config(path, args.overrides)
     sys.stdout.write(to_toml(cfg))
-    print(f"# {args.path}: valid", file=sys.stderr)
+    print(f"# {'the built-in simulator config' if args.sim else path}: valid", file=sys.stderr)
     return 0
 
 
@@ -56,6 +66,11 @@ def build_parser() -> argparse.ArgumentParser:
         "with a message naming the key, value and what is allowed when not.",
     )
     p.add_argument("path", metavar="PATH", nargs="?")
+    p.add_argument(
+        "--sim",
+        action="store_true",
+        help="check and print the built-in simulator config of run --sim instead of PATH",
+    )
     p.add_argument(
         "--keys",
         action="store_true",

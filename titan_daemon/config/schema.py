@@ -593,10 +593,12 @@ class ServiceConfig:
     stand_on_start: bool = key(
         False,
         "enable the joints and stand up once every joint answered and the sensors are "
-        "fresh (configs/sim.toml turns it on for the demo; on the robot send mode stand)",
+        "fresh (the built-in simulator config of run --sim turns it on; on the robot send "
+        "mode stand)",
     )
     walk_on_start: bool = key(
-        False, "start walking once standing (configs/sim.toml turns it on for the demo)"
+        False,
+        "start walking once standing (the built-in simulator config of run --sim turns it on)",
     )
     stand_on_start_timeout_s: float = key(
         3.0,
