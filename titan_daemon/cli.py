@@ -23,11 +23,11 @@ from titan_daemon.config import (
 from titan_daemon.lockstep import scenario
 from titan_daemon.paper import section2
 from titan_daemon.recording import logtools
-from titan_daemon.service import app
+from titan_daemon.service import command as run_command
 from titan_daemon.telemetry import monitor
 
 # Modules that add commands, each with register(subparsers).
-COMMAND_MODULES = (section2, scenario, app, monitor, logtools)
+COMMAND_MODULES = (section2, scenario, run_command, monitor, logtools)
 
 EXIT_CONFIG = 2
 

@@ -29,7 +29,8 @@ import numpy as np
 from tests.bench.timing import per_call_us
 from titan_daemon.config import load_config
 from titan_daemon.control.attitude import make_feedback
-from titan_daemon.control.trot import NoFeedback, RobotState, TrotController
+from titan_daemon.control.plan import NoFeedback, RobotState
+from titan_daemon.control.trot import TrotController
 
 TARGET_US = 150.0
 

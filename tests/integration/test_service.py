@@ -34,7 +34,8 @@ from titan_daemon.control.trot import TrotController
 from titan_daemon.runtime.core import ControlCore
 from titan_daemon.runtime.statemachine import State
 from titan_daemon.runtime.streams import SCHEMAS, STREAMS
-from titan_daemon.service.app import Service, resolve_config, sim_config
+from titan_daemon.service.app import Service
+from titan_daemon.service.command import resolve_config, sim_config
 from titan_daemon.service.simproc import IpcCanBus, decode_frame, encode_frame
 from titan_daemon.service.timing import LoopTiming, percentile_from_histogram
 
@@ -127,9 +128,9 @@ def test_run_config_resolution(tmp_path):
 
 
 def test_run_cli_usage_errors_exit_2(monkeypatch, tmp_path, capsys):
-    import titan_daemon.service.app as service
+    import titan_daemon.service.command as command
 
-    monkeypatch.setattr(service, "DEFAULT_CONFIG_PATH", str(tmp_path / "titan8.toml"))
+    monkeypatch.setattr(command, "DEFAULT_CONFIG_PATH", str(tmp_path / "titan8.toml"))
     assert main(["run"]) == 2
     assert "titan8.toml does not exist" in capsys.readouterr().err
     assert main(["run", "--sim", "--duration", "0"]) == 2

@@ -20,7 +20,11 @@ from scipy.spatial.transform import Rotation
 
 from titan_daemon.config import LEGS, Config, load_config
 from titan_daemon.control import attitude as at
-from titan_daemon.control.trot import NoFeedback, Plan, RobotState, TrotController
+from titan_daemon.control import attitude_model as am
+from titan_daemon.control.gravity import G
+from titan_daemon.control.plan import NoFeedback, Plan, RobotState
+from titan_daemon.control.support import tilt_about_diagonal
+from titan_daemon.control.trot import TrotController
 
 # The runtime tests below check the regulators on the free-pivot planar models, which
 # have no soles: the feedback's band (attitude.feedback_band_deg) is off for them and
@@ -32,19 +36,19 @@ THETA = math.atan2(CFG.robot.foot_x_m, CFG.robot.foot_y_m)  # the fr-rl diagonal
 
 
 @pytest.fixture(scope="module")
-def regs() -> dict[str, at.Regulator]:
+def regs() -> dict[str, am.Regulator]:
     return at.cached_designs(CFG)
 
 
 @pytest.fixture(scope="module")
-def models(regs) -> dict[str, at.ThreeLinkModel]:
+def models(regs) -> dict[str, am.ThreeLinkModel]:
     return {m: r.model for m, r in regs.items()}
 
 
 # ----------------------------------------------------------------------------- MuJoCo
 
 
-def _inertial(body: at.PlanarBody, pos) -> str:
+def _inertial(body: am.PlanarBody, pos) -> str:
     # Only the y moment matters for motion in the x-z plane; equal moments keep MuJoCo's
     # triangle inequality satisfied.
     i = max(body.inertia_kgm2, 1e-9)
@@ -54,7 +58,7 @@ def _inertial(body: at.PlanarBody, pos) -> str:
     )
 
 
-def _mujoco(model: at.ThreeLinkModel):
+def _mujoco(model: am.ThreeLinkModel):
     """The planar model as MJCF: x = n, z = z, hinges about +y (positive = towards +x)."""
     groups = ""
     for k, grp in enumerate(model.groups):
@@ -103,7 +107,7 @@ def _reduced(m, d, model, q, qd, u):
     return mr, rhs, float(d.energy[0])
 
 
-@pytest.mark.parametrize("method", at.METHODS)
+@pytest.mark.parametrize("method", am.METHODS)
 def test_nonlinear_accelerations_match_mujoco(models, method):
     model = models[method]
     m, d = _mujoco(model)
@@ -121,7 +125,7 @@ def test_nonlinear_accelerations_match_mujoco(models, method):
         assert np.allclose(model.mass_matrix(q[1]), mr, rtol=1e-9, atol=1e-12)
 
 
-@pytest.mark.parametrize("method", at.METHODS)
+@pytest.mark.parametrize("method", am.METHODS)
 def test_linearisation_matches_mujoco_mass_matrix_and_potential(models, method):
     model = models[method]
     m, d = _mujoco(model)
@@ -155,11 +159,11 @@ def test_linearisation_matches_mujoco_mass_matrix_and_potential(models, method):
 def test_model_a_with_lumped_masses_is_eq_33_34():
     """Eq. 33/34: m1 at l1/2, the rest lumped at l1 on the joint."""
     m1, i1, l1, mtop, j2, g = 4.0, 0.03, 0.25, 15.0, 0.6, 9.8
-    model = at.ThreeLinkModel(
+    model = am.ThreeLinkModel(
         method="a",
         joint="revolute",
-        link1=at.PlanarBody(m1, (0.0, l1 / 2), i1),
-        groups=(at.DistalGroup((0.0, l1), at.PlanarBody(mtop, (0.0, 0.0), j2)),),
+        link1=am.PlanarBody(m1, (0.0, l1 / 2), i1),
+        groups=(am.DistalGroup((0.0, l1), am.PlanarBody(mtop, (0.0, 0.0), j2)),),
         u_max=10.0,
         g=g,
     )
@@ -194,11 +198,11 @@ def test_model_b_linearisation_matches_hand_derivation(models):
     assert np.allclose(B[[1, 3], 0], np.linalg.solve(m0, [0.0, 1.0]), rtol=1e-6)
 
 
-@pytest.mark.parametrize("method", at.METHODS)
+@pytest.mark.parametrize("method", am.METHODS)
 @pytest.mark.parametrize("sole", [False, True])
 def test_free_motion_conserves_energy(method, sole):
     cfg = load_config(None, [f"attitude.sole_moment={'true' if sole else 'false'}"])
-    model = at.build_model(cfg, method)
+    model = am.build_model(cfg, method)
     x0 = np.array([0.15, 0.3 if model.joint == "revolute" else 0.04, 0.4, -0.8])
     sol = solve_ivp(
         lambda _t, y: model.derivative(y, 0.0),
@@ -218,7 +222,7 @@ def test_free_motion_conserves_energy(method, sole):
 
 
 def test_geometry_mass_and_symmetry():
-    geo = at.diagonal_geometry(CFG)
+    geo = am.diagonal_geometry(CFG)
     assert geo.total_mass_kg == pytest.approx(CFG.robot.total_mass_kg)
     assert geo.theta_rad == pytest.approx(THETA)
     assert geo.body_centre_m == pytest.approx((0.0, CFG.robot.body_height_m))
@@ -226,21 +230,21 @@ def test_geometry_mass_and_symmetry():
     (pa, pb), (sa, sb) = geo.swing_pivot_m, geo.swing_sole_m
     assert pa[0] == pytest.approx(-pb[0]) and pa[1] == pytest.approx(pb[1])
     assert sa[0] == pytest.approx(-sb[0]) and sa[1] == pytest.approx(CFG.gait.lift_height_m)
-    every = at.PlanarBody.combine(
+    every = am.PlanarBody.combine(
         [*geo.support, geo.body, *geo.coxa, *(p for leg in geo.swing_parts for p in leg)]
     )
     assert every.com_m[0] == pytest.approx(0.0, abs=1e-12)
 
 
 def test_other_diagonal_gives_the_same_model():
-    a = at.build_model(CFG, "c", at.diagonal_geometry(CFG, ("fr", "rl")))
-    b = at.build_model(CFG, "c", at.diagonal_geometry(CFG, ("rr", "fl")))
+    a = am.build_model(CFG, "c", am.diagonal_geometry(CFG, ("fr", "rl")))
+    b = am.build_model(CFG, "c", am.diagonal_geometry(CFG, ("rr", "fl")))
     for x, y in zip(a.linearise(), b.linearise(), strict=True):
         assert np.allclose(x, y, rtol=1e-9, atol=1e-12)
     with pytest.raises(ValueError, match="diagonal pair"):
-        at.diagonal_geometry(CFG, ("fl", "fr"))
+        am.diagonal_geometry(CFG, ("fl", "fr"))
     with pytest.raises(ValueError, match="method"):
-        at.build_model(CFG, "e")
+        am.build_model(CFG, "e")
 
 
 def test_body_box_inertia_about_the_diagonal_by_integration():
@@ -252,20 +256,20 @@ def test_body_box_inertia_about_the_diagonal_by_integration():
     pts = np.stack([X.ravel(), Y.ravel(), Z.ravel()], axis=1)
     dist2 = np.sum(pts**2, axis=1) - (pts @ e) ** 2
     want = r.body_mass_kg * float(np.mean(dist2))
-    geo = at.diagonal_geometry(CFG)
+    geo = am.diagonal_geometry(CFG)
     assert geo.body.inertia_kgm2 == pytest.approx(want, rel=2e-3)
 
 
 def test_rod_and_combine_by_point_masses():
     a, b = (0.1, 0.2), (0.4, -0.2)
-    rod = at.PlanarBody.rod(2.0, a, b)
+    rod = am.PlanarBody.rod(2.0, a, b)
     s = (np.arange(2000) + 0.5) / 2000
     pts = np.outer(1 - s, a) + np.outer(s, b)
     com = pts.mean(axis=0)
     assert rod.com_m == pytest.approx(tuple(com))
     assert rod.inertia_kgm2 == pytest.approx(2.0 * np.mean(np.sum((pts - com) ** 2, 1)), rel=1e-5)
-    other = at.PlanarBody(1.0, (-0.3, 0.0), 0.01)
-    both = at.PlanarBody.combine([rod, other])
+    other = am.PlanarBody(1.0, (-0.3, 0.0), 0.01)
+    both = am.PlanarBody.combine([rod, other])
     # inertia about the origin is additive
     about0 = lambda p: p.inertia_kgm2 + p.mass_kg * (p.com_m[0] ** 2 + p.com_m[1] ** 2)  # noqa: E731
     assert about0(both) == pytest.approx(about0(rod) + about0(other))
@@ -274,7 +278,7 @@ def test_rod_and_combine_by_point_masses():
 # ----------------------------------------------------------------------------- LQR
 
 
-@pytest.mark.parametrize("method", at.METHODS)
+@pytest.mark.parametrize("method", am.METHODS)
 def test_lqr_gain_solves_the_riccati_equation(regs, method):
     reg = regs[method]
     S = solve_continuous_are(reg.A, reg.B, reg.Q, reg.R)
@@ -285,11 +289,11 @@ def test_lqr_gain_solves_the_riccati_equation(regs, method):
 
 def test_discrete_design_at_the_control_rate_is_close(regs):
     reg = regs["a"]
-    d = at.design(reg.model, reg.Q, reg.R, dt_s=1.0 / CFG.control.rate_hz)
+    d = am.design(reg.model, reg.Q, reg.R, dt_s=1.0 / CFG.control.rate_hz)
     assert np.allclose(d.K, reg.K, rtol=0.03)
     assert np.all(np.abs(d.poles) < 1.0)
     with pytest.raises(ValueError):
-        at.design(reg.model, reg.Q, reg.R, dt_s=0.0)
+        am.design(reg.model, reg.Q, reg.R, dt_s=0.0)
 
 
 def test_effort_limited_design(regs):
@@ -299,25 +303,25 @@ def test_effort_limited_design(regs):
     for m in ("a", "c", "d"):
         reg = regs[m]
         assert reg.limit_met and 0.0 < reg.q_scale < 1.0
-        r = at.simulate(reg, tilt, 10.0, 0.001)
+        r = am.simulate(reg, tilt, 10.0, 0.001)
         assert r.peaks()["effort"] == pytest.approx(reg.model.u_max, rel=0.01)
-        plain = at.design(reg.model, *at.bryson_weights(CFG, reg.model))
-        assert at.simulate(plain, tilt, 10.0, 0.001).peaks()["effort"] > reg.model.u_max
+        plain = am.design(reg.model, *am.bryson_weights(CFG, reg.model))
+        assert am.simulate(plain, tilt, 10.0, 0.001).peaks()["effort"] > reg.model.u_max
     reg = regs["b"]
     assert not reg.limit_met and reg.q_scale == 1.0
-    low = at.design(reg.model, 1e-8 * reg.Q, reg.R)
-    assert at.simulate(low, tilt, 30.0, 0.001).peaks()["effort"] > reg.model.u_max
-    off = at.design_all(load_config(None, ["attitude.limit_effort=false"]))
+    low = am.design(reg.model, 1e-8 * reg.Q, reg.R)
+    assert am.simulate(low, tilt, 30.0, 0.001).peaks()["effort"] > reg.model.u_max
+    off = am.design_all(load_config(None, ["attitude.limit_effort=false"]))
     assert all(r.q_scale == 1.0 for r in off.values())
 
 
 def test_paper_form_signs(regs):
     for reg in regs.values():
-        k = at.paper_form(reg)
+        k = am.paper_form(reg)
         assert k[0] > 0
         assert np.allclose(np.abs(k), np.abs(reg.K))
-    assert set(at.PAPER_REGULATORS) == set(at.METHODS)
-    assert at.PAPER_REGULATORS["a"].gains == (118.0, 20.0, 1.0, 1.87)
+    assert set(am.PAPER_REGULATORS) == set(am.METHODS)
+    assert am.PAPER_REGULATORS["a"].gains == (118.0, 20.0, 1.0, 1.87)
 
 
 # ----------------------------------------------------------------------------- simulation
@@ -327,18 +331,18 @@ def test_linear_simulation_matches_python_control(regs):
     import control as ct
 
     reg = regs["c"]
-    r = at.simulate(reg, math.radians(5.0), 2.0, 0.002)
+    r = am.simulate(reg, math.radians(5.0), 2.0, 0.002)
     sys = ct.ss(reg.closed_loop, np.zeros((4, 1)), np.eye(4), np.zeros((4, 1)))
     ref = ct.initial_response(sys, timepts=r.t, initial_state=[math.radians(5.0), 0, 0, 0])
     assert np.allclose(r.x, ref.outputs.T, rtol=1e-6, atol=1e-9)
 
 
-@pytest.mark.parametrize("method", at.METHODS)
+@pytest.mark.parametrize("method", am.METHODS)
 def test_nonlinear_matches_linear_for_small_angles(regs, method):
     reg = regs[method]
     phi0 = math.radians(0.02)
-    lin = at.simulate(reg, phi0, 3.0)
-    nl = at.simulate(reg, phi0, 3.0, nonlinear=True)
+    lin = am.simulate(reg, phi0, 3.0)
+    nl = am.simulate(reg, phi0, 3.0, nonlinear=True)
     assert not nl.saturated and nl.stopped_s is None
     for k in (0, 2):
         peak = np.max(np.abs(lin.x[:, k]))
@@ -346,7 +350,7 @@ def test_nonlinear_matches_linear_for_small_angles(regs, method):
 
 
 def test_nonlinear_run_stops_outside_the_model_range(regs):
-    r = at.simulate(regs["d"], math.radians(5.0), 3.0, nonlinear=True)
+    r = am.simulate(regs["d"], math.radians(5.0), 3.0, nonlinear=True)
     assert r.stopped_s is not None and r.settling_time() == math.inf
     assert np.max(np.abs(r.x[:, 2])) <= math.pi + 1e-6
 
@@ -355,10 +359,10 @@ def test_settling_time_of_an_exponential():
     t = np.linspace(0.0, 10.0, 10001)
     x = np.zeros((t.size, 4))
     x[:, 0] = math.radians(5.0) * np.exp(-t)
-    r = at.Response(t, x, np.zeros(t.size), False, False)
+    r = am.Response(t, x, np.zeros(t.size), False, False)
     assert r.settling_time() == pytest.approx(math.log(50.0), abs=2e-3)  # 2 % = 0.1 deg
     x[:, 0] = math.radians(5.0) * np.exp(-0.1 * t)
-    assert at.Response(t, x, np.zeros(t.size), False, False).settling_time() == math.inf
+    assert am.Response(t, x, np.zeros(t.size), False, False).settling_time() == math.inf
 
 
 # ----------------------------------------------------------------------------- runtime
@@ -411,7 +415,7 @@ def test_tilt_about_diagonal_is_the_rotation_angle():
     for theta in (THETA, -THETA, 0.0, 1.2):
         for tilt in (0.01, -0.05, 0.3):
             s = _state(tilt, 0.0, theta)
-            got = at.tilt_about_diagonal(s.roll_rad, s.pitch_rad, theta)
+            got = tilt_about_diagonal(s.roll_rad, s.pitch_rad, theta)
             assert got == pytest.approx(tilt, abs=0.5 * tilt * tilt)
             first = math.cos(theta) * s.pitch_rad - math.sin(theta) * s.roll_rad
             assert got == pytest.approx(first, abs=tilt * tilt)
@@ -443,7 +447,7 @@ def _control_from_outputs(method, body_off, feet_off, fb, plan):
     return fb.diagnostics()["a_c"]
 
 
-@pytest.mark.parametrize("method", at.METHODS)
+@pytest.mark.parametrize("method", am.METHODS)
 def test_runtime_feedback_closes_the_loop_like_the_regulator(regs, method):
     """The runtime feedback at 500 Hz on the nonlinear planar plant (its control variable
     imposed by the hook's output, the tilt read through roll/pitch) follows the linear
@@ -453,7 +457,7 @@ def test_runtime_feedback_closes_the_loop_like_the_regulator(regs, method):
     model = reg.model
     phi0 = math.radians(0.05)
     dt = 0.002
-    ref = at.simulate(reg, phi0, 3.0, dt)
+    ref = am.simulate(reg, phi0, 3.0, dt)
     phi, phid = phi0, 0.0
     c_hist = [0.0, 0.0]
     out = []
@@ -678,9 +682,9 @@ def test_free_pivot_regulators_destabilise_the_sole_supported_plant():
     unstable for every method, while without feedback the soles hold the body (below
     their tilt limit)."""
     cfg = dataclasses.replace(CFG, attitude=dataclasses.replace(CFG.attitude, sole_moment=True))
-    regs = at.design_all(CFG)
-    for m in at.METHODS:
-        A, B = at.build_model(cfg, m).linearise()
+    regs = am.design_all(CFG)
+    for m in am.METHODS:
+        A, B = am.build_model(cfg, m).linearise()
         # with the control variable held (the position-controlled robot without feedback)
         # phi1 rocks on the soles' spring: phi1dd = A[1, 0] phi1 with A[1, 0] < 0
         assert A[1, 0] < 0.0
@@ -700,12 +704,12 @@ def test_body_translation_has_a_right_half_plane_zero_near_its_pole(height):
     cfg = CFG
     if height is not None:
         cfg = dataclasses.replace(cfg, robot=dataclasses.replace(cfg.robot, body_height_m=height))
-    model = at.build_model(cfg, "b")
-    p, z = at.position_input_pole_zero(model)
+    model = am.build_model(cfg, "b")
+    p, z = am.position_input_pole_zero(model)
     grp = model.groups[0]
     h = grp.pivot_m[1] + grp.body.com_m[1]
     inertia = model.mass_matrix(0.0)[0, 0]
     assert p == pytest.approx(math.sqrt(model.gravity_stiffness_nm_per_rad / inertia), rel=1e-6)
-    assert z == pytest.approx(math.sqrt(at.G / h), rel=1e-6)
+    assert z == pytest.approx(math.sqrt(G / h), rel=1e-6)
     assert p < z < 1.5 * p  # a close pair: (z + p) / (z - p) > 5
-    assert math.isnan(at.position_input_pole_zero(at.build_model(cfg, "c"))[1])
+    assert math.isnan(am.position_input_pole_zero(am.build_model(cfg, "c"))[1])

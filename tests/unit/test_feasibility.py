@@ -1,4 +1,4 @@
-"""Plan-time feasibility of a walk (runtime.core.check_gait): the feedforward torque of
+"""Plan-time feasibility of a walk (runtime.planning.check_gait): the feedforward torque of
 every joint against its actuator's peak and continuous torque, as the daemon's ``gait``
 command and the scenarios apply it."""
 
@@ -9,7 +9,8 @@ import re
 import pytest
 
 from titan_daemon.config import load_config
-from titan_daemon.runtime.core import ControlCore, check_gait
+from titan_daemon.runtime.core import ControlCore
+from titan_daemon.runtime.planning import check_gait
 
 GENERALIZED = {"speed_mps": 0.07, "duty_factor": 0.65, "cycle_s": 3.0, "feedback": "none"}
 

@@ -18,7 +18,7 @@ import pytest
 
 from titan_daemon.cli import main
 from titan_daemon.config import LEGS, Config
-from titan_daemon.control import attitude as at
+from titan_daemon.control import attitude_model as am
 from titan_daemon.control.kinematics import LegKinematics
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
@@ -38,7 +38,7 @@ def run(tmp_path_factory):
 
 
 def _linear_metrics(method: str, K: list[float], t_end: float = 6.0):
-    model = at.build_model(CFG, method)
+    model = am.build_model(CFG, method)
     A, B = model.linearise()
     acl = A - B @ np.array([K])
     t = np.arange(0.0, t_end + 1e-9, 0.001)
@@ -55,7 +55,7 @@ def _linear_metrics(method: str, K: list[float], t_end: float = 6.0):
 @pytest.mark.timeout(120)
 def test_fig13_figures_recomputed_independently(run):
     result, _ = run
-    assert set(result["methods"]) == set(at.METHODS)
+    assert set(result["methods"]) == set(am.METHODS)
     for m, r in result["methods"].items():
         model, peak_c, peak_u, settle = _linear_metrics(m, r["K"])
         to_unit = 1.0 if m == "b" else math.degrees(1.0)
@@ -67,7 +67,7 @@ def test_fig13_figures_recomputed_independently(run):
         else:
             assert r["linear"]["settling_time_s"] == pytest.approx(settle, abs=0.01)
         assert r["input_limit"] == model.u_max
-        assert r["paper_K"] == list(at.PAPER_REGULATORS[m].gains)
+        assert r["paper_K"] == list(am.PAPER_REGULATORS[m].gains)
         assert (
             r["paper_equation"] == {"a": "Eq. 35", "b": "Eq. 38", "c": "Eq. 41", "d": "Eq. 44"}[m]
         )
@@ -77,7 +77,7 @@ def test_fig13_figures_recomputed_independently(run):
 def _static_shift(phi0: float) -> float:
     """The body shift that holds the tilt phi0 statically in model (b): dV/dphi = 0 to
     first order, H11 phi + H12 x = 0 (Hessian by central differences of the potential)."""
-    model = at.build_model(CFG, "b")
+    model = am.build_model(CFG, "b")
     h = 1e-4
     V = model.potential
     h11 = (V((h, 0)) - 2 * V((0, 0)) + V((-h, 0))) / h**2
@@ -109,12 +109,12 @@ def test_fig13_qualitative_outcome(run):
     assert ms["b"]["linear"]["peak_control"] >= 4 * _static_shift(math.radians(5.0))
     assert ms["c"]["linear"]["peak_control"] > _joint_range_deg(1)  # hip pitch
     assert ms["d"]["linear"]["peak_control"] > _joint_range_deg(0)  # hip yaw
-    for m in at.METHODS:
+    for m in am.METHODS:
         assert ms[m]["outcome"]["holds"] is True
     assert ms["c"]["outcome"]["reference"] == pytest.approx(_joint_range_deg(1))
     assert ms["d"]["outcome"]["reference"] == pytest.approx(_joint_range_deg(0))
     # every method brings phi1 back in its linear model
-    for m in at.METHODS:
+    for m in am.METHODS:
         assert ms[m]["linear"]["settling_time_s"] is not None
 
 

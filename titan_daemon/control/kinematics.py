@@ -54,6 +54,14 @@ _AXIS_EPS_M = 1e-9
 _LIMIT_TOL_RAD = 1e-9
 
 
+SIDE_X = np.array([1.0, 1.0, -1.0, -1.0])
+"""Per leg (LEGS order: fl fr rl rr) +1 for a front leg, -1 for a rear one."""
+SIDE_Y = np.array([1.0, -1.0, 1.0, -1.0])
+"""Per leg +1 for a left leg, -1 for a right one."""
+for _a in (SIDE_X, SIDE_Y):
+    _a.setflags(write=False)
+
+
 @dataclass(frozen=True)
 class IKResult:
     """Joint angles for foot targets, with what could not be honoured.
@@ -128,8 +136,8 @@ class LegKinematics:
         self.coxa_m = float(robot.coxa_m)
         self.thigh_m = float(robot.thigh_m)
         self.shank_m = float(robot.shank_m)
-        self.sx = np.array([1.0, 1.0, -1.0, -1.0])
-        self.sy = np.array([1.0, -1.0, 1.0, -1.0])
+        self.sx = SIDE_X
+        self.sy = SIDE_Y
         self.hips_m = np.stack(
             [self.sx * robot.hip_x_m, self.sy * robot.hip_y_m, np.zeros(4)], axis=-1
         )

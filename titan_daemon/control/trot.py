@@ -101,6 +101,11 @@ The paper's attitude feedback (Sec. 3) plugs in there.
 Cost: a tick is a few scalar evaluations (gait state, the sway's closed form, two swing
 paths, a table interpolation) plus IK and one fused pass for the joint rates and
 torques; see tests/bench/bench_trot.py.
+
+Why one module: :class:`TrotController` is one planner whose walk bookkeeping (the sway
+coefficients, the CoM table, footholds, the stop) is shared by every part of a plan; the
+types it exchanges are in :mod:`titan_daemon.control.plan`, the mass model in
+:mod:`titan_daemon.control.mass`.
 """
 
 from __future__ import annotations
@@ -108,33 +113,32 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Protocol
 
 import numpy as np
 
-from titan_daemon.config import LEGS, Config, RobotConfig
+from titan_daemon.config import LEGS, Config
 from titan_daemon.control.gait import PAIRS, GaitSchedule, GaitState
-from titan_daemon.control.kinematics import LegKinematics
+from titan_daemon.control.kinematics import SIDE_X, SIDE_Y, LegKinematics
+from titan_daemon.control.mass import MassModel, support_weights
+from titan_daemon.control.plan import (
+    Feedback,
+    JointTargets,
+    NoFeedback,
+    Plan,
+    PlanOverride,
+    RobotState,
+)
 from titan_daemon.control.support import support_line
 from titan_daemon.control.sway import OPTIMA, G, SwayTrajectory
 from titan_daemon.control.swing import SwingProfile
 
 __all__ = [
-    "JointTargets",
-    "MassModel",
-    "NoFeedback",
-    "Plan",
-    "PlanOverride",
-    "RobotState",
     "TrotController",
     "posture_blend",
     "quintic",
-    "support_weights",
 ]
 
-_SX = np.array([1.0, 1.0, -1.0, -1.0])  # fl fr rl rr: front +1
-_SY = np.array([1.0, -1.0, 1.0, -1.0])  # left +1
-_SY_F = tuple(float(v) for v in _SY)
+_SY_F = tuple(float(v) for v in SIDE_Y)
 _PAIR_OF = {leg: p for p, pair in enumerate(PAIRS) for leg in pair}
 
 # Walk table: samples per half cycle (T/200 apart at the default: interpolation errors are
@@ -146,104 +150,6 @@ _COM_TOL_M = 1e-8
 _COM_MAX_ITERATIONS = 50
 _ROW = 21  # table row: offset (3), its velocity (3), acceleration (3), link torques (12)
 _RATE_DAMPING_M = 1e-3  # LegKinematics.joint_velocities' default damping
-
-
-@dataclass(frozen=True)
-class RobotState:
-    """What the controller sees, as the drivers decoded it (model joint angles).
-
-    q_rad, qd_radps, tau_nm: (4, 3) in LEGS x (hip_yaw, hip_pitch, knee) order.
-    roll/pitch/yaw of the body (rad) and the two gyro rates (rad/s, body frame);
-    ``attitude_valid`` is False when the attitude sensor or a gyro is stale.
-    """
-
-    q_rad: np.ndarray
-    qd_radps: np.ndarray
-    tau_nm: np.ndarray | None = None
-    roll_rad: float = 0.0
-    pitch_rad: float = 0.0
-    yaw_rad: float = 0.0
-    roll_rate_radps: float = 0.0
-    pitch_rate_radps: float = 0.0
-    attitude_valid: bool = True
-
-
-@dataclass(frozen=True)
-class JointTargets:
-    """Joint commands, each (4, 3) in LEGS x joint order (model angles; the drivers map
-    them to motor angles): position, velocity, gains and feed-forward torque."""
-
-    q_rad: np.ndarray
-    qd_radps: np.ndarray
-    kp: np.ndarray
-    kd: np.ndarray
-    tau_ff_nm: np.ndarray
-
-    def flat(self) -> tuple[np.ndarray, ...]:
-        """(q, qd, kp, kd, tau_ff), each (12,) in config joint order."""
-        return tuple(
-            a.reshape(12) for a in (self.q_rad, self.qd_radps, self.kp, self.kd, self.tau_ff_nm)
-        )
-
-
-@dataclass(frozen=True)
-class Plan:
-    """The feedforward plan at one instant (also the telemetry's ``body`` stream).
-
-    mode: "stand", "pre_sway", "walk" or "post_sway". body_*: world (odometry) frame,
-    the body centre. zmp_m: the point-mass ZMP (x, y) of the planned centre of mass
-    motion (``com_*``; with ``gait.sway_point = body`` the body centre's). support_diagonal:
-    (theta, d, legs) of the carrying diagonal pair in the world frame, or None in four- or
-    three-leg support outside a sway phase. feet_m: (4, 3) planned soles. swing: per leg the
-    swing progress in [0, 1) or None. swing_height_m: planned height of each swinging sole
-    above its lift-off/touch-down ground (0 for support legs). com_m, com_mps, com_acc:
-    the planned centre of mass of the whole robot (the sway trajectory while walking).
-    """
-
-    t: float
-    mode: str
-    body_m: np.ndarray
-    body_mps: np.ndarray
-    body_acc: np.ndarray
-    zmp_m: np.ndarray
-    support_diagonal: tuple[float, float, tuple[str, str]] | None
-    feet_m: np.ndarray
-    feet_mps: np.ndarray
-    support: tuple[bool, bool, bool, bool]
-    swing: tuple[float | None, ...]
-    swing_height_m: np.ndarray
-    gait: GaitState | None
-    com_m: np.ndarray | None = None
-    com_mps: np.ndarray | None = None
-    com_acc: np.ndarray | None = None
-
-
-class Feedback(Protocol):
-    def correct(self, state: RobotState | None, plan: Plan) -> tuple[np.ndarray, np.ndarray]:
-        """(body offset (3,), foot offsets (4, 3)) added to the plan, world frame, m."""
-        ...
-
-
-class PlanOverride(Protocol):
-    """A plan the controller uses in the place of its stand (``TrotController.plan_override``).
-
-    Consulted at every plan while no walk is planned; ``plan(ctl, t)`` returns the plan
-    at time t (built from the controller's public stand: :attr:`TrotController.stand_body_m`,
-    :attr:`TrotController.stand_feet_m`, ``stand_offset``) or None for the ordinary stand.
-    The feedback, IK and feed-forward then treat it as any plan (a "walk" plan with a
-    support diagonal in two-leg support gets the attitude feedback). Pure, like the
-    controller: no clock, no I/O."""
-
-    def plan(self, ctl: TrotController, t: float) -> Plan | None: ...
-
-
-class NoFeedback:
-    """The feedforward controller alone."""
-
-    name = "none"
-
-    def correct(self, state: RobotState | None, plan: Plan) -> tuple[np.ndarray, np.ndarray]:
-        return np.zeros(3), np.zeros((4, 3))
 
 
 def quintic(
@@ -288,170 +194,6 @@ def posture_blend(q0: np.ndarray, q1: np.ndarray, duration: float, t: float):
     z = np.zeros_like(np.asarray(q0, dtype=float))
     q, qd, _ = quintic(q0, z, z, q1, z, z, duration, t)
     return q, qd
-
-
-# ----------------------------------------------------------------------------- masses
-
-
-class MassModel:
-    """Point-mass model of the robot from ``RobotConfig`` (the body kept level).
-
-    The body (body_mass_kg) sits at the body centre; every leg link's mass at the middle
-    of the link: the coxa (hip_yaw_mass_kg) between j1 and j2, the thigh (thigh_mass_kg)
-    between j2 and j3, the shank (shank_mass_kg, the foot included) between j3 and the
-    sole. Positions are body-frame metres, angles model joint angles (kinematics.py
-    conventions); arrays are (..., 4, 3) joint angles in ``LEGS`` order.
-    """
-
-    def __init__(self, robot: RobotConfig) -> None:
-        self.robot = robot
-        self.body_kg = float(robot.body_mass_kg)
-        self.link_kg = np.array([robot.hip_yaw_mass_kg, robot.thigh_mass_kg, robot.shank_mass_kg])
-        self.total_kg = float(robot.total_mass_kg)
-        self.leg_kg = float(self.link_kg.sum())
-        self._c, self._l1, self._l2 = (
-            float(robot.coxa_m),
-            float(robot.thigh_m),
-            float(robot.shank_m),
-        )
-        self._hips = np.stack([_SX * robot.hip_x_m, _SY * robot.hip_y_m, np.zeros(4)], axis=-1)
-        mt, ms = float(robot.thigh_mass_kg), float(robot.shank_mass_kg)
-        # Gravity torques: tau2 = g2 cos q2 + g23 cos(q2 + q3), tau3 = g23 cos(q2 + q3).
-        self._g2 = G * (mt * self._l1 / 2.0 + ms * self._l1)
-        self._g23 = G * ms * self._l2 / 2.0
-
-    def _radial_height(self, q: np.ndarray):
-        """Per link, the distance from the j1 axis along u and the height: (R, Z, dR, dZ)
-        with dR, dZ (..., 4, 3 links, 2) the derivatives by q2 and q3."""
-        q2, q3 = q[..., 1], q[..., 2]
-        c, l1, l2 = self._c, self._l1, self._l2
-        c2, s2 = np.cos(q2), np.sin(q2)
-        c23, s23 = np.cos(q2 + q3), np.sin(q2 + q3)
-        zero = np.zeros_like(q2)
-        R = np.stack([zero + c / 2.0, c + l1 / 2.0 * c2, c + l1 * c2 + l2 / 2.0 * c23], axis=-1)
-        Z = np.stack([zero, l1 / 2.0 * s2, l1 * s2 + l2 / 2.0 * s23], axis=-1)
-        dR = np.stack(
-            [
-                np.stack([zero, zero], axis=-1),
-                np.stack([-l1 / 2.0 * s2, zero], axis=-1),
-                np.stack([-l1 * s2 - l2 / 2.0 * s23, -l2 / 2.0 * s23], axis=-1),
-            ],
-            axis=-2,
-        )
-        dZ = np.stack(
-            [
-                np.stack([zero, zero], axis=-1),
-                np.stack([l1 / 2.0 * c2, zero], axis=-1),
-                np.stack([l1 * c2 + l2 / 2.0 * c23, l2 / 2.0 * c23], axis=-1),
-            ],
-            axis=-2,
-        )
-        return R, Z, dR, dZ
-
-    def link_points(self, q_rad: np.ndarray) -> np.ndarray:
-        """(..., 4, 3, 3): body-frame position of each leg's coxa, thigh and shank mass."""
-        q = np.asarray(q_rad, dtype=float)
-        R, Z, _, _ = self._radial_height(q)
-        q1 = q[..., 0]
-        u = np.stack([-_SY * np.sin(q1), _SY * np.cos(q1), np.zeros_like(q1)], axis=-1)
-        out = self._hips[:, None, :] + R[..., None] * u[..., None, :]
-        out[..., 2] += Z
-        return out
-
-    def link_jacobians(self, q_rad: np.ndarray) -> np.ndarray:
-        """(..., 4, 3, 3, 3): d(link point)/d(q) as J[..., leg, link, axis, joint]."""
-        q = np.asarray(q_rad, dtype=float)
-        R, _, dR, dZ = self._radial_height(q)
-        q1 = q[..., 0]
-        s1, c1 = np.sin(q1), np.cos(q1)
-        u = np.stack([-_SY * s1, _SY * c1, np.zeros_like(q1)], axis=-1)[..., None, :]
-        w = np.stack([-_SY * c1, -_SY * s1, np.zeros_like(q1)], axis=-1)[..., None, :]
-        jac = np.zeros((*R.shape, 3, 3))
-        jac[..., 0] = R[..., None] * w
-        jac[..., 1] = dR[..., 0, None] * u
-        jac[..., 2] = dR[..., 1, None] * u
-        jac[..., 2, 1] += dZ[..., 0]
-        jac[..., 2, 2] += dZ[..., 1]
-        return jac
-
-    def com_offset(self, q_rad: np.ndarray) -> np.ndarray:
-        """(..., 3): the whole robot's centre of mass relative to the body centre."""
-        pts = self.link_points(q_rad)
-        return np.einsum("...ilx,l->...x", pts, self.link_kg) / self.total_kg
-
-    def gravity_torques(self, q_rad: np.ndarray) -> np.ndarray:
-        """(..., 4, 3) joint torques holding the leg links' own weight (N m)."""
-        q = np.asarray(q_rad, dtype=float)
-        if q.shape == (4, 3):  # one pose: scalar math is cheaper than numpy
-            g2, g23 = self._g2, self._g23
-            out = []
-            for _, q2, q3 in q.tolist():
-                t3 = g23 * math.cos(q2 + q3)
-                out.append((0.0, g2 * math.cos(q2) + t3, t3))
-            return np.array(out)
-        c2, c23 = np.cos(q[..., 1]), np.cos(q[..., 1] + q[..., 2])
-        out = np.zeros(q.shape)
-        out[..., 1] = self._g2 * c2 + self._g23 * c23
-        out[..., 2] = self._g23 * c23
-        return out
-
-    def inertia_torques(self, q_rad: np.ndarray, link_acc: np.ndarray) -> np.ndarray:
-        """(..., 4, 3) joint torques accelerating the link masses at link_acc (..., 4, 3, 3)
-        (world-frame m/s^2, gravity not included): sum over links of J^T m a."""
-        jac = self.link_jacobians(q_rad)
-        return np.einsum("...ilxj,l,...ilx->...ij", jac, self.link_kg, link_acc)
-
-
-def support_weights(points_xy: Sequence[Sequence[float]], zmp_xy: Sequence[float]) -> list[float]:
-    """Shares (summing to 1) of the ground force carried by each support foot so that the
-    centre of pressure is at zmp_xy (or as near as the feet allow).
-
-    One foot carries everything; two share by the lever rule along the line through them
-    (the ZMP projected onto it, clamped between the feet); three or more take the
-    least-squares (minimum norm) shares, which for three feet are the barycentric
-    coordinates; negative shares (a ZMP outside the polygon) are dropped and the rest
-    renormalised.
-    """
-    n = len(points_xy)
-    if n == 0:
-        return []
-    if n == 1:
-        return [1.0]
-    zx, zy = float(zmp_xy[0]), float(zmp_xy[1])
-    if n == 2:
-        (ax, ay), (bx, by) = ((float(p[0]), float(p[1])) for p in points_xy)
-        dx, dy = bx - ax, by - ay
-        dd = dx * dx + dy * dy
-        s = ((zx - ax) * dx + (zy - ay) * dy) / dd if dd > 0.0 else 0.5
-        s = 0.0 if s < 0.0 else (1.0 if s > 1.0 else s)
-        return [1.0 - s, s]
-    xs = [float(p[0]) for p in points_xy]
-    ys = [float(p[1]) for p in points_xy]
-    # Minimum norm w with A w = b, A = [1; x; y]: w = A^T (A A^T)^-1 b (3x3 by Cramer).
-    sx, sy = sum(xs), sum(ys)
-    sxx = sum(x * x for x in xs)
-    syy = sum(y * y for y in ys)
-    sxy = sum(x * y for x, y in zip(xs, ys, strict=True))
-    m = ((float(n), sx, sy), (sx, sxx, sxy), (sy, sxy, syy))
-    det = _det3(m)
-    if abs(det) < 1e-12:  # collinear feet: share equally
-        return [1.0 / n] * n
-    b = (1.0, zx, zy)
-    lam = []
-    for k in range(3):
-        mk = tuple(tuple(b[r] if c == k else m[r][c] for c in range(3)) for r in range(3))
-        lam.append(_det3(mk) / det)
-    w = [max(lam[0] + lam[1] * x + lam[2] * y, 0.0) for x, y in zip(xs, ys, strict=True)]
-    total = sum(w)
-    return [x / total for x in w] if total > 0.0 else [1.0 / n] * n
-
-
-def _det3(m) -> float:
-    return (
-        m[0][0] * (m[1][1] * m[2][2] - m[1][2] * m[2][1])
-        - m[0][1] * (m[1][0] * m[2][2] - m[1][2] * m[2][0])
-        + m[0][2] * (m[1][0] * m[2][1] - m[1][1] * m[2][0])
-    )
 
 
 # ----------------------------------------------------------------------------- walk
@@ -550,7 +292,7 @@ class TrotController:
         c = self.cfg.control
         self.mass_kg = r.total_mass_kg
         self.height_m = r.body_height_m
-        self.nominal_xy = np.stack([_SX * r.foot_x_m, _SY * r.foot_y_m], axis=1)
+        self.nominal_xy = np.stack([SIDE_X * r.foot_x_m, SIDE_Y * r.foot_y_m], axis=1)
         self.com_planning = self.cfg.gait.sway_point == "com"
         # Body-to-CoM offset at the nominal stance (x, y vanish by symmetry).
         self.stand_offset = (

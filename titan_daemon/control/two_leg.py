@@ -17,9 +17,10 @@ import numpy as np
 
 from titan_daemon.config import LEGS
 from titan_daemon.control.gait import PAIRS
+from titan_daemon.control.plan import Plan
 from titan_daemon.control.support import support_line
 from titan_daemon.control.swing import smoothstep5, smoothstep5_d
-from titan_daemon.control.trot import Plan, TrotController
+from titan_daemon.control.trot import TrotController
 
 __all__ = ["TwoLegLift"]
 

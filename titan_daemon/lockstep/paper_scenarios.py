@@ -63,7 +63,8 @@ from typing import Any
 import numpy as np
 
 from titan_daemon.config import LEGS, Config
-from titan_daemon.control.attitude import FEEDBACK_METHODS, make_feedback
+from titan_daemon.control.attitude import make_feedback
+from titan_daemon.control.attitude_model import FEEDBACK_METHODS
 from titan_daemon.control.gait import PAIRS
 from titan_daemon.control.support import support_line
 from titan_daemon.control.two_leg import TwoLegLift

@@ -40,7 +40,7 @@ from typing import Any
 from titan_daemon.config import LEGS, Config
 from titan_daemon.control.vectors import xyz
 from titan_daemon.recording.writer import Recorder, RecorderLogHandler
-from titan_daemon.runtime.core import diagnostics_payload, telemetry_head
+from titan_daemon.runtime.payloads import diagnostics_payload, telemetry_head
 
 __all__ = [
     "SIM_TRUTH_SCHEMA",

@@ -67,10 +67,10 @@ def reproduce(
     nonlinear response) for plotting."""
     import numpy as np
 
-    from titan_daemon.control import attitude as at
+    from titan_daemon.control import attitude_model as am
 
-    geo = at.diagonal_geometry(cfg)
-    regs = at.design_all(cfg)
+    geo = am.diagonal_geometry(cfg)
+    regs = am.design_all(cfg)
     phi0 = math.radians(phi1_0_deg)
     sole_n, sole_z = geo.swing_sole_m[0]
     touch_deg = math.degrees(math.atan2(sole_z, abs(sole_n)))
@@ -78,8 +78,8 @@ def reproduce(
     runs: dict[str, Any] = {}
     for m, reg in regs.items():
         model = reg.model
-        lin = at.simulate(reg, phi0, t_end_s, DT_S)
-        nl = at.simulate(reg, phi0, t_end_s, DT_S, nonlinear=True)
+        lin = am.simulate(reg, phi0, t_end_s, DT_S)
+        nl = am.simulate(reg, phi0, t_end_s, DT_S, nonlinear=True)
         runs[m] = (reg, lin, nl)
         to_unit = 1.0 if model.joint == "prismatic" else math.degrees(1.0)
         unit = "m" if model.joint == "prismatic" else "deg"
@@ -113,12 +113,12 @@ def reproduce(
             ref = _joint_margin_deg(cfg, geo, 1 if m == "c" else 0)
             ref_name = ("hip pitch" if m == "c" else "hip yaw") + " range from the model pose"
             holds = peak > ref
-        paper = at.PAPER_REGULATORS[m]
+        paper = am.PAPER_REGULATORS[m]
         # The printed gains (u = +k x) on our linear model: do they stabilise it?
         paper_poles = np.linalg.eigvals(reg.A + reg.B @ np.array([paper.gains]))
         methods[m] = {
-            "title": at.METHOD_TITLES[m],
-            "control": at.CONTROL_NAMES[m],
+            "title": am.METHOD_TITLES[m],
+            "control": am.CONTROL_NAMES[m],
             "control_unit": unit,
             "input": model.input_name,
             "input_unit": model.input_unit,
@@ -126,7 +126,7 @@ def reproduce(
             "linear": lin_s,
             "nonlinear": summary(nl),
             "K": [float(v) for v in reg.K],
-            "K_paper_form": [float(v) for v in at.paper_form(reg)],
+            "K_paper_form": [float(v) for v in am.paper_form(reg)],
             "paper_K": list(paper.gains),
             "paper_equation": paper.equation,
             "paper_K_stabilises_our_model": bool(np.all(paper_poles.real < 0.0)),

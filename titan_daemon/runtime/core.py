@@ -55,29 +55,25 @@ from typing import Any
 import numpy as np
 
 from titan_daemon.config import JOINTS_PER_LEG, LEGS, Config
-from titan_daemon.control.attitude import make_feedback
 from titan_daemon.control.gravity import G
-from titan_daemon.control.support import phi1_rate, tilt_about_diagonal
-from titan_daemon.control.trot import Plan, RobotState, TrotController, quintic
-from titan_daemon.control.vectors import xyz
+from titan_daemon.control.plan import Plan, RobotState
+from titan_daemon.control.trot import TrotController, quintic
+from titan_daemon.runtime.payloads import (
+    attitude_payload,
+    body_payload,
+    gait_payload,
+    joints_payload,
+    leg_odometry,
+    phi1_about_diagonal,
+    rotation_rpy,
+    telemetry_head,
+)
+from titan_daemon.runtime.planning import check_gait, plan_walk
 from titan_daemon.runtime.statemachine import ACTIVE, State, StateMachine
-from titan_daemon.runtime.streams import SCHEMA_VERSION
 
 __all__ = [
     "COMMANDED",
-    "DIAGNOSTIC_JOINT_KEYS",
     "ControlCore",
-    "attitude_payload",
-    "body_payload",
-    "check_gait",
-    "diagnostics_payload",
-    "gait_payload",
-    "joints_payload",
-    "leg_odometry",
-    "phi1_about_diagonal",
-    "plan_walk",
-    "rotation_rpy",
-    "telemetry_head",
 ]
 
 log = logging.getLogger("titan_daemon.control")
@@ -96,285 +92,6 @@ COMMANDED = frozenset(
 _DAMPING_STATES = frozenset({State.DISABLED, State.ENABLING, State.DAMPING})
 _WALK_STATES = frozenset({State.STANDING, State.WALKING, State.STOPPING})
 _GAIT_KEYS = ("speed_mps", "duty_factor", "cycle_s")
-
-
-def rotation_rpy(roll: float, pitch: float, yaw: float) -> np.ndarray:
-    """R = Rz(yaw) Ry(pitch) Rx(roll): body frame -> world frame."""
-    cr, sr = math.cos(roll), math.sin(roll)
-    cp, sp = math.cos(pitch), math.sin(pitch)
-    cy, sy = math.cos(yaw), math.sin(yaw)
-    return np.array(
-        [
-            [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
-            [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
-            [-sp, cp * sr, cp * cr],
-        ]
-    )
-
-
-def plan_walk(
-    ctl: TrotController, params: dict[str, Any], t_start: float
-) -> tuple[TrotController, dict[str, Any], float]:
-    """Plan a walk starting at ``t_start`` on ``ctl`` (a copy of the standing controller:
-    pure, so it may run in a worker thread; ~15 ms). Returns (ctl, params, first support
-    phase start). Raises ValueError for parameters that cannot be walked."""
-    ctl.feedback = make_feedback(ctl.cfg, params["feedback"])
-    start = ctl.start_walk(
-        t_start,
-        speed_mps=params["speed_mps"],
-        duty_factor=params["duty_factor"],
-        cycle_s=params["cycle_s"],
-    )
-    return ctl, params, start
-
-
-def check_gait(cfg: Config, params: dict[str, Any], samples: int = 200) -> str | None:
-    """Why ``params`` cannot be walked, or None: a walk is planned on a scratch controller;
-    its feedforward over the pre-sway and the first two cycles must be reachable within the
-    joint limits, and over the two cycles within the actuators' torque (peak:
-    ``gait.max_torque_fraction`` of ``actuator.peak_torque_nm``; rms over the second
-    cycle: ``actuator.continuous_torque_nm``). The pre-sway is not held to the torque
-    limits: it is the controller's start, not the gait, and at the default trot it briefly
-    needs about 5 % more than the peak torque (the scenarios report the saturation it
-    causes). The worst joint is named. Pure and slow (~40 ms; the first feedback design
-    ~1.5 s): run it off the loop."""
-    try:
-        ctl, _, start = plan_walk(TrotController(cfg), dict(params), 0.0)
-        T = params["cycle_s"]
-        horizon = start + 2.0 * T
-        taus, times = [], []
-        for k in range(samples):
-            t = horizon * (k + 0.5) / samples
-            targets, _, faults = ctl.step(None, t)
-            if faults:
-                return f"gait {params} cannot be walked: {faults[0]}"
-            taus.append(targets.tau_ff_nm)
-            times.append(t)
-    except (ValueError, ArithmeticError) as e:
-        return f"gait {params} cannot be walked: {e}"
-    tau = np.abs(np.asarray(taus))  # (samples, 4, 3)
-    times_a = np.asarray(times)
-    walk = tau[times_a >= start]
-    rms = np.sqrt(np.mean(tau[times_a >= start + T] ** 2, axis=0))
-    frac = cfg.gait.max_torque_fraction
-    worst: tuple[float, str] | None = None
-    for j in cfg.joints:
-        leg, _, name = j.name.partition("_")
-        i, k = LEGS.index(leg), JOINTS_PER_LEG.index(name)
-        r = cfg.joint_ranges(j)
-        peak = float(np.max(walk[:, i, k]))
-        for ratio, why in (
-            (
-                peak / (frac * r.peak_torque_nm),
-                f"{j.name} needs {peak:.1f} N m of feedforward torque, more than {frac:g} x "
-                f"its peak torque {r.peak_torque_nm:g} N m (actuator.peak_torque_nm, "
-                f"gait.max_torque_fraction)",
-            ),
-            (
-                float(rms[i, k]) / r.continuous_torque_nm,
-                f"{j.name} needs {rms[i, k]:.1f} N m rms of feedforward torque over a cycle, "
-                f"more than its continuous torque {r.continuous_torque_nm:g} N m "
-                f"(actuator.continuous_torque_nm)",
-            ),
-        ):
-            if ratio > 1.0 and (worst is None or ratio > worst[0]):
-                worst = (ratio, why)
-    if worst is not None:
-        return f"gait {params} cannot be walked: {worst[1]}"
-    return None
-
-
-# ---------------------------------------------------------------------- payloads
-# One tick's telemetry payloads (titan_daemon.runtime.streams), from what the daemon's ControlCore
-# and the lockstep scenario (titan_daemon.lockstep.record) both have.
-
-
-def telemetry_head(t: float, seq: int) -> dict[str, Any]:
-    """The fields every payload starts with: time (s), per-tick counter, schema."""
-    return {"t": t, "seq": seq, "schema": SCHEMA_VERSION}
-
-
-def joints_payload(
-    head: dict[str, Any],
-    names: Sequence[str],
-    position: np.ndarray,
-    velocity: np.ndarray,
-    torque: np.ndarray,
-    targets: np.ndarray,
-    answered: np.ndarray,
-) -> dict[str, Any]:
-    """``joints``: measured (12,) arrays and the (12, 5) target rows (q, qd, kp, kd,
-    tau_ff), all in config order; ``answered`` (12,) bool: replied this tick."""
-    return {
-        **head,
-        "names": list(names),
-        "position_rad": position.tolist(),
-        "velocity_radps": velocity.tolist(),
-        "torque_nm": torque.tolist(),
-        "target_position_rad": targets[:, 0].tolist(),
-        "target_velocity_radps": targets[:, 1].tolist(),
-        "kp": targets[:, 2].tolist(),
-        "kd": targets[:, 3].tolist(),
-        "torque_ff_nm": targets[:, 4].tolist(),
-        "answered": answered.tolist(),
-    }
-
-
-def attitude_payload(
-    head: dict[str, Any],
-    roll: float,
-    pitch: float,
-    yaw: float,
-    roll_rate: float,
-    pitch_rate: float,
-    phi1: float,
-    phi1_rate: float,
-    stale: bool,
-) -> dict[str, Any]:
-    """``attitude``: sensor angles (rad) and gyro rates (rad/s), phi1 and its rate."""
-    return {
-        **head,
-        "roll_rad": roll,
-        "pitch_rad": pitch,
-        "yaw_rad": yaw,
-        "roll_rate_radps": roll_rate,
-        "pitch_rate_radps": pitch_rate,
-        "phi1_rad": phi1,
-        "phi1_rate_radps": phi1_rate,
-        "stale": stale,
-    }
-
-
-def phi1_about_diagonal(
-    plan: Plan | None, roll: float, pitch: float, roll_rate: float, pitch_rate: float
-) -> tuple[float, float] | None:
-    """The paper's phi1 and its rate about the plan's support diagonal in two-leg support
-    (control/support.py's definition, the attitude feedback's), or None outside it."""
-    diag = plan.support_diagonal if plan is not None else None
-    if diag is None or sum(plan.support) != 2:
-        return None
-    theta = diag[0]
-    return tilt_about_diagonal(roll, pitch, theta), phi1_rate(roll_rate, pitch_rate, theta)
-
-
-def leg_odometry(plan: Plan, feet_body: np.ndarray, R: np.ndarray) -> np.ndarray:
-    """The body position (world) that puts the measured soles (``feet_body``, (4, 3) FK in
-    the body frame, rotated by R = body -> world) on the plan's footholds of its support
-    legs (all four when the plan has none)."""
-    fw = feet_body @ R.T  # soles relative to the body centre, world axes
-    sup = np.array(plan.support, dtype=bool)
-    if not sup.any():
-        sup[:] = True
-    return (plan.feet_m[sup] - fw[sup]).mean(axis=0)
-
-
-def body_payload(
-    head: dict[str, Any], plan: Plan | None, estimated: np.ndarray, feet_body: np.ndarray
-) -> dict[str, Any]:
-    """``body``: planned and estimated body centre, the plan's ZMP and support diagonal
-    (without a plan: the estimate), and the measured soles in the body frame."""
-    if plan is not None:
-        planned = xyz(plan.body_m)
-        zmp = {"x": float(plan.zmp_m[0]), "y": float(plan.zmp_m[1])}
-        diag = plan.support_diagonal
-        diagonal = (
-            None
-            if diag is None
-            else {"theta_rad": float(diag[0]), "d_m": float(diag[1]), "legs": list(diag[2])}
-        )
-    else:
-        planned = xyz(estimated)
-        zmp = {"x": float(estimated[0]), "y": float(estimated[1])}
-        diagonal = None
-    fb = feet_body.tolist()
-    return {
-        **head,
-        "planned": planned,
-        "estimated": xyz(estimated),
-        "zmp": zmp,
-        "support_diagonal": diagonal,
-        "feet": {leg: {"x": f[0], "y": f[1], "z": f[2]} for leg, f in zip(LEGS, fb, strict=True)},
-    }
-
-
-DIAGNOSTIC_JOINT_KEYS = (
-    "sent",
-    "answered",
-    "late",
-    "missing",
-    "consecutive_misses",
-    "max_consecutive_misses",
-    "clamped",
-    "limit_clamped",
-    "rejected_non_finite",
-    "motor_mode",
-)
-"""The per-joint counters of ``JointBus.diagnostics()`` that the diagnostics stream carries."""
-
-
-def diagnostics_payload(
-    head: dict[str, Any],
-    loop: dict[str, Any],
-    channels: dict[str, Any],
-    joints: dict[str, dict[str, Any]],
-    sensors: dict[str, Any],
-    queue_drops: dict[str, int],
-    faults: Sequence[str],
-) -> dict[str, Any]:
-    """``diagnostics``: loop timing, ``BusManager.diagnostics()["channels"]`` (without the
-    expected-id lists), ``JointBus.diagnostics()["joints"]`` (the
-    :data:`DIAGNOSTIC_JOINT_KEYS`), ``SensorReader.diagnostics()``, queue drops, faults."""
-    return {
-        **head,
-        "loop": loop,
-        "channels": {
-            name: {k: v for k, v in d.items() if k != "expected_ids"}
-            for name, d in channels.items()
-        },
-        "joints": {
-            name: {k: d[k] for k in DIAGNOSTIC_JOINT_KEYS if k in d} for name, d in joints.items()
-        },
-        "sensors": sensors,
-        "queue_drops": dict(queue_drops),
-        "faults": list(faults),
-    }
-
-
-def gait_payload(
-    head: dict[str, Any],
-    state: str,
-    plan: Plan | None,
-    gait: dict[str, Any],
-    sway: str,
-    powered: bool,
-) -> dict[str, Any]:
-    """``gait``: the service state, the gait phase of the plan, the walk's parameters
-    (``gait``: speed_mps, duty_factor, cycle_s, feedback); ``powered``: the joints hold
-    the robot (all four legs support when not walking)."""
-    gs = plan.gait if plan is not None else None
-    if gs is not None and gs.walking:
-        phase = 2 * gs.cycle + gs.half
-        phase_time = gs.half_time_s
-        support = list(gs.support_legs)
-        swing = list(gs.swing_legs)
-    else:
-        phase, phase_time = -1, 0.0
-        support = list(LEGS) if powered else []
-        swing = []
-    return {
-        **head,
-        "state": state,
-        "phase": phase,
-        "phase_time_s": phase_time,
-        "duty_factor": gait["duty_factor"],
-        "cycle_s": gait["cycle_s"],
-        "speed_mps": gait["speed_mps"],
-        "support_legs": support,
-        "swing_legs": swing,
-        "feedback": gait["feedback"],
-        "sway": sway,
-        "mode": plan.mode if plan is not None else "none",
-    }
 
 
 class ControlCore:
