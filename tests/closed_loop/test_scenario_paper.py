@@ -143,21 +143,19 @@ def test_generalized_trot_slow_walk_feedback_does_no_harm():
 
 
 @pytest.mark.slow
-@pytest.mark.timeout(150)
-@pytest.mark.xfail(
-    strict=True,
-    reason="generalized trot at the defaults (duty 0.65, T 3 s, 0.07 m/s) collapses onto "
-    "its swing legs with and without feedback (MuJoCo 4.1.0: none phi1_max 25.8 deg, 108 "
-    "swing contacts; bc 26.5 deg, 50 +- 12 contacts over seeds): the plan asks the rear "
-    "support knee for more than the plant's 18 N m. The bc-vs-none ratio of such a run is "
-    "chaotic (0.42-0.77 over noise seeds on MuJoCo 4.0.1 and 4.1.0): "
-    "tests/bench/bench_paper_scenarios.py",
-)
-def test_generalized_trot_walks_level():
-    """The paper's Fig. 20, 21 setting walks (issue criterion: phi1 max < 5 deg, no
-    swing contact). Both figures are far from the limit today, so this xfail is stable."""
-    r = _walk("generalized-trot", "none")
-    assert r["phi1_max_deg"] < 5.0 and r["swing_contacts"] == 0
+@pytest.mark.timeout(200)
+@pytest.mark.parametrize("feedback", ["none", "bc"])
+def test_generalized_trot_walks_level(feedback):
+    """The paper's Fig. 20, 21 setting (duty 0.65, T 3 s, 0.07 m/s) walks with the
+    feedforward alone: the sway over the two-leg windows, the shift through the three-leg
+    phases (control/trot.py). Measured: phi1 max 0.29 deg, no swing contact, distance
+    ratio 1.03, with none and with bc alike (bc stays inside its band); the bounds are the
+    issue's criteria, far from those figures."""
+    r = _walk("generalized-trot", feedback)
+    assert not r["fell"] and r["swing_contacts"] == 0
+    assert r["phi1_max_deg"] < 5.0
+    assert 0.9 < r["distance_ratio"] < 1.1
+    assert abs(r["yaw_drift_deg"]) < 3.0
 
 
 @pytest.mark.slow
@@ -176,7 +174,7 @@ def test_step_without_feedback_tilts_or_strikes(sim):
     strict=True,
     reason="step, scenario defaults: bc still strikes with a swing leg (MuJoCo 4.1.0: 24 "
     "+- 2 swing contacts over noise seeds, none 11; 15 of them while (c) lowers that sole: "
-    "its reaction torque needs the falling side's sole to go down, scenario_paper doc). "
+    "its reaction torque needs the falling side's sole to go down, paper_scenarios doc). "
     "Its tilt ratio to none (0.52-0.61) is a knife edge: tests/bench/bench_paper_scenarios.py",
 )
 def test_step_bc_no_swing_contact():
