@@ -5,7 +5,7 @@ The plant knows physics only: joints driven by a PD-plus-offset law per joint
 emulated joint controllers in :mod:`sim_bus.nodes` set from the MIT commands they
 receive, disturbances (a push, an initial tilt) and the true state.
 
-All angles are model joint angles (the conventions of the common brief); the
+All angles are model joint angles (the conventions of titan_daemon.control.kinematics); the
 mapping to motor angles (direction, offset) belongs to the emulated nodes.
 The model is ``sim_bus/models/titan8.xml``; terrain, timestep and torque ranges are
 set at load time from the config.

@@ -27,7 +27,7 @@
   Items set at load time by sim_bus/plant.py: timestep (sim.physics_dt_s), actuator
   force ranges (the joints' MIT torque ranges), the terrain (sim.terrain), the initial pose.
 
-  Conventions (shared with the controller, see the common brief):
+  Conventions (shared with the controller, titan_daemon/control/kinematics.py):
     body frame x forward, y left, z up, origin at the body centre;
     j1 hip_yaw about +z, q1 = 0: leg plane points straight outward (+y left, -y right),
       positive q1 counter-clockwise seen from above;

@@ -1,4 +1,4 @@
-"""Speed of ``titan-daemon scenario flat-trot`` (the issue's target: 10x real time) next to
+"""Speed of ``titan-daemon scenario flat-trot`` (target: 10x real time) next to
 the simulator's own speed, measured in the same run.
 
     python -m tests.bench.bench_scenario [--walk 5] [--rounds 3] [--json]

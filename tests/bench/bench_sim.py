@@ -5,7 +5,7 @@
 Lockstep plant + emulated nodes + python-can virtual bus with a trivial stand
 controller; prints the real-time factor and the cost per control period (physics,
 nodes, bus, controller side) next to the bare mj_step rate of the same model measured
-in the same run. Target (issue 4): real-time factor >= 20 at 500 Hz control, 1 kHz physics.
+in the same run. Target: real-time factor >= 20 at 500 Hz control, 1 kHz physics.
 """
 
 from __future__ import annotations

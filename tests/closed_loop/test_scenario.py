@@ -1,7 +1,7 @@
 """Closed loop through the whole CAN path in lockstep sim time (controller -> drivers ->
 virtual CAN -> emulated joints -> MuJoCo -> emulated sensors -> drivers).
 
-The flat-trot and energy tests assert the issue's criteria at the default gait (trot,
+The flat-trot and energy tests assert the walking criteria at the default gait (trot,
 T = 1 s, 0.2 m/s) and at half that speed; every figure comes from the plant's truth
 (metrics.Metrics), not from what the controller believes."""
 

@@ -1,6 +1,6 @@
 """The paper's experiment scenarios in closed loop (titan_daemon/lockstep/paper_scenarios.py).
 
-What the issue asks to hold, each at the scenario defaults and at one other setting. The
+What the paper's experiments show, each at the scenario defaults and at one other setting. The
 walks run at the scenario durations (shorter ones do not show the criteria: the walk
 starts after a one-cycle pre-sway); the push runs observe 2 s instead of 3. Criteria the simulation
 does not show are strict xfails whose reason gives the figures, each far from its limit;

@@ -441,7 +441,7 @@ def test_flushes_by_itself_every_flush_s(tmp_path):
 
 
 def _nonseeking_count(path: Path) -> int:
-    """Messages mcap's own NonSeekingReader gets out of a damaged file (apis.md §3)."""
+    """Messages mcap's own NonSeekingReader gets out of a damaged file."""
     n = 0
     with open(path, "rb") as f:
         try:

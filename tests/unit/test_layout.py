@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import ast
 import functools
+import re
 from pathlib import Path
 
 import pytest
@@ -242,3 +243,31 @@ def test_no_long_module_without_a_reason(limit):
         if n > limit and "Why one module" not in doc:
             bad.append(f"{path.relative_to(ROOT)}: {n} lines")
     assert not bad, "\n".join(bad)
+
+
+def test_the_documented_layering_is_the_enforced_one():
+    """docs/architecture.md's layering table lists for every layer what ALLOWED lists."""
+    text = (ROOT / "docs" / "architecture.md").read_text()
+    section = text.split("## Layering", 1)[1].split("\n## ", 1)[0]
+    documented = {}
+    for line in section.splitlines():
+        cells = [c.strip() for c in line.strip().strip("|").split("|")]
+        if len(cells) != 2 or not cells[0].startswith("`"):
+            continue
+        layer = cells[0].strip("`")
+        names = [] if cells[1] in ("—", "-", "") else [n.strip(" `") for n in cells[1].split(",")]
+        documented[layer] = {n if n in OURS else f"titan_daemon.{n}" for n in names}
+    enforced = {k: set(v) for k, v in ALLOWED.items()}
+    assert documented == enforced
+
+
+def test_every_module_is_listed_in_the_architecture_doc():
+    text = (ROOT / "docs" / "architecture.md").read_text()
+    section = text.split("## Modules", 1)[1].split("\n## ", 1)[0]
+    listed = set(re.findall(r"^\| `([\w/]+\.py)` \|", section, re.M))
+    ours = {
+        str(p.relative_to(ROOT))
+        for p in _modules().values()
+        if p.name != "__init__.py" or p.parent.name in OURS
+    }
+    assert listed == ours, f"missing: {sorted(ours - listed)}, stale: {sorted(listed - ours)}"

@@ -10,7 +10,7 @@ from titan_daemon.runtime.statemachine import MODES, State, StateMachine
 
 S = State
 
-# (state, mode) -> (ok, resulting state). Written out by hand from DESIGN.md as the
+# (state, mode) -> (ok, resulting state). Written out by hand from docs/architecture.md as the
 # reference the implementation is checked against.
 EXPECTED = {
     (S.DISABLED, "stand"): (True, S.ENABLING),

@@ -1,4 +1,4 @@
-"""``titan-sim`` and ``titan-daemon run`` as two processes over vcan0..3 (issue 7): the
+"""``titan-sim`` and ``titan-daemon run`` as two processes over vcan0..3: the
 daemon enables the simulator's joints, stands the robot up and walks it, and its Zenoh
 telemetry reaches a client in this test.
 

@@ -1,4 +1,4 @@
-"""The service state machine and its safety rules (DESIGN.md "Service").
+"""The service state machine and its safety rules (docs/architecture.md, "States of the service").
 
 States::
 

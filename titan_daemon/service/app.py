@@ -1,4 +1,4 @@
-"""``titan-daemon run``: the daemon service (issue 7).
+"""``titan-daemon run``: the daemon service.
 
 One asyncio service (a TaskGroup, on a ``select()`` loop for microsecond timers) with
 these tasks:
