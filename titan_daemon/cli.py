@@ -20,6 +20,7 @@ from titan_daemon.config import (
     reference_markdown,
     to_toml,
 )
+from titan_daemon.config.args import add_set_arg
 from titan_daemon.lockstep import scenario
 from titan_daemon.paper import section2
 from titan_daemon.recording import logtools
@@ -76,14 +77,7 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="print the reference of every config key (Markdown) and exit",
     )
-    p.add_argument(
-        "--set",
-        dest="overrides",
-        metavar="KEY=VALUE",
-        action="append",
-        default=[],
-        help="override one config key (repeatable)",
-    )
+    add_set_arg(p)
     p.set_defaults(func=_check_config)
 
     for module in COMMAND_MODULES:

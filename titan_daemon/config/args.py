@@ -9,15 +9,23 @@ from titan_daemon.config.loading import load_config
 from titan_daemon.config.schema import Config
 
 
-def add_config_args(p: argparse.ArgumentParser, *, default: str | None = None) -> None:
-    p.add_argument(
-        "--config",
-        metavar="PATH",
-        default=default,
-        help="TOML config file (default: built-in TITAN-VIII defaults)"
-        if default is None
-        else f"TOML config file (default: {default})",
-    )
+def add_config_args(
+    p: argparse.ArgumentParser, *, default: str | None = None, config_help: str | None = None
+) -> None:
+    """``--config PATH`` (default ``default``; ``config_help`` replaces its help text) and
+    :func:`add_set_arg`."""
+    if config_help is None:
+        config_help = (
+            "TOML config file (default: built-in TITAN-VIII defaults)"
+            if default is None
+            else f"TOML config file (default: {default})"
+        )
+    p.add_argument("--config", metavar="PATH", default=default, help=config_help)
+    add_set_arg(p)
+
+
+def add_set_arg(p: argparse.ArgumentParser) -> None:
+    """Repeatable ``--set KEY=VALUE`` into ``args.overrides``."""
     p.add_argument(
         "--set",
         dest="overrides",

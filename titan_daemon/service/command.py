@@ -13,6 +13,7 @@ from pathlib import Path
 from typing import Any
 
 from titan_daemon.config import SIM_CONFIG_PATH, Config, ConfigError, load_config
+from titan_daemon.config.args import add_config_args
 from titan_daemon.service.app import (
     DEFAULT_CONFIG_PATH,
     EXIT_CONFIG,
@@ -144,19 +145,10 @@ def register(sub: Any) -> None:
         epilog=_EPILOG,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    p.add_argument(
-        "--config",
-        metavar="PATH",
-        default=None,
-        help=f"TOML config (default: {DEFAULT_CONFIG_PATH}; with --sim: the built-in sim config)",
-    )
-    p.add_argument(
-        "--set",
-        dest="overrides",
-        metavar="KEY=VALUE",
-        action="append",
-        default=[],
-        help="override one config key, e.g. --set gait.speed_mps=0.15 (repeatable)",
+    add_config_args(
+        p,
+        config_help=f"TOML config (default: {DEFAULT_CONFIG_PATH}; with --sim: the built-in "
+        "sim config)",
     )
     p.add_argument("--sim", action="store_true", help="run against the simulator (a child process)")
     p.add_argument(
