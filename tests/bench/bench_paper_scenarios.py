@@ -28,10 +28,9 @@ def _with(cfg: Any, **sections: dict[str, Any]) -> Any:
 
 
 def walk(name: str, feedback: str, seed: int) -> dict[str, Any]:
-    from titan_daemon.config import Config
-    from titan_daemon.lockstep.scenario import run_scenario
+    from titan_daemon.lockstep.scenario import run_scenario, scenario_config
 
-    cfg = _with(Config(), control={"feedback": feedback}, sim={"seed": seed})
+    cfg = scenario_config(name, None, [f"control.feedback={feedback}", f"sim.seed={seed}"])
     return run_scenario(cfg, name, None)
 
 

@@ -20,13 +20,8 @@ import pytest
 from titan_daemon.config import Config
 from titan_daemon.control.trot import TrotController
 from titan_daemon.control.two_leg import TwoLegLift
-from titan_daemon.lockstep.paper_scenarios import (
-    GENERALIZED_TROT,
-    run_push_one,
-    settling_time,
-    with_scenario,
-)
-from titan_daemon.lockstep.scenario import SCENARIOS, run_scenario
+from titan_daemon.lockstep.paper_scenarios import run_push_one, settling_time
+from titan_daemon.lockstep.scenario import SCENARIOS, run_scenario, scenario_config
 
 CFG = Config()
 
@@ -45,11 +40,14 @@ def test_scenarios_are_registered():
         assert name in SCENARIOS
 
 
-def test_scenario_settings_keep_explicit_overrides():
-    cfg = with_scenario(_with(CFG, gait={"cycle_s": 2.0}), GENERALIZED_TROT)
+def test_scenario_settings_yield_to_every_explicit_override():
+    cfg = scenario_config("generalized-trot", None, ["gait.cycle_s=2.0"])
     assert cfg.gait.cycle_s == 2.0  # --set wins
     assert cfg.gait.duty_factor == 0.65 and cfg.gait.lift_height_m == 0.08
-    assert CFG.gait.cycle_s == Config().gait.cycle_s  # nothing changed in place
+    # an override equal to the config default wins too (it used to be dropped)
+    assert scenario_config("generalized-trot", None, ["gait.cycle_s=1.0"]).gait.cycle_s == 1.0
+    assert scenario_config("step", None, ["gait.sway=3d"]).gait.sway == "3d"
+    assert scenario_config("flat-trot") == Config()
 
 
 def test_two_leg_stand_plans_a_lasting_two_leg_phase():
@@ -124,8 +122,10 @@ def test_feedback_keeps_the_two_leg_stand_at_rest(method):
 
 def _walk(name: str, feedback: str, **sections) -> dict:
     """Scenario ``name`` at its default duration with ``feedback`` and config overrides
-    per section (``gait={...}``, ``sim={...}``)."""
-    return run_scenario(_with(CFG, control={"feedback": feedback}, **sections), name, None)
+    per section (``gait={...}``, ``sim={...}``), applied as ``--set`` would."""
+    overrides = [f"control.feedback={feedback}"]
+    overrides += [f"{sec}.{k}={v!r}" for sec, keys in sections.items() for k, v in keys.items()]
+    return run_scenario(scenario_config(name, None, overrides), name, None)
 
 
 @pytest.mark.slow
@@ -163,20 +163,46 @@ def test_generalized_trot_walks_level(feedback):
 @pytest.mark.parametrize("sim", [{}, {"step_height_m": 0.04}], ids=["defaults", "height-0.04"])
 def test_step_without_feedback_tilts_or_strikes(sim):
     """Fig. 23: without control the body tilts strongly or a swing leg touches the
-    ground (the scenario's 20 s: one cycle of four-leg pre-sway, one cycle of walk)."""
+    ground (measured with the 3D sway: it falls onto a swing leg, tilted 17.5 deg at 3 cm,
+    11.1 deg at 4 cm)."""
     r = _walk("step", "none", sim=sim)
     assert r["phi1_max_deg"] > 5.0 or r["swing_contacts"] > 0
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(200)
+def test_step_bc_halves_the_tilt_of_the_feedforward():
+    """Fig. 24: bc's peak tilt over the unknown step is at most two thirds of the
+    feedforward's (measured over noise seeds 0-2: bc 8.6-8.8 deg, none 17.5 deg, which
+    falls onto its swing leg fl). Whether bc then rests on a swing sole tilted beyond 5 deg
+    (``fell``) differs between seeds: not asserted."""
+    none = _walk("step", "none")
+    bc = _walk("step", "bc")
+    assert none["fell"] and "swing leg" in none["fell_reason"]
+    assert bc["phi1_max_deg"] < 2 / 3 * none["phi1_max_deg"]
 
 
 @pytest.mark.slow
 @pytest.mark.timeout(120)
 @pytest.mark.xfail(
     strict=True,
-    reason="step, scenario defaults: bc still strikes with a swing leg (MuJoCo 4.1.0: 24 "
-    "+- 2 swing contacts over noise seeds, none 11; 15 of them while (c) lowers that sole: "
-    "its reaction torque needs the falling side's sole to go down, paper_scenarios doc). "
-    "Its tilt ratio to none (0.52-0.61) is a knife edge: tests/bench/bench_paper_scenarios.py",
+    reason="step, scenario defaults (3D sway): bc still touches the ground with its swing "
+    "soles (8-9 contacts over noise seeds; none 3 before it falls) and then rests on one "
+    "tilted or damps when the rear-left knee folds past its limit (paper_scenarios doc)",
 )
 def test_step_bc_no_swing_contact():
     bc = _walk("step", "bc")
-    assert bc["swing_contacts"] == 0
+    assert bc["swing_contacts"] == 0 and not bc["faults"]
+
+
+def test_a_gait_the_actuators_cannot_carry_is_refused_before_the_run(capsys):
+    """The daemon's plan-time torque check, in the scenarios too: the generalized trot with
+    the sway over the whole half cycle asks a knee for ~20.5 N m of 18."""
+    from titan_daemon.cli import main
+    from titan_daemon.lockstep.walks import GaitRefused
+
+    cfg = scenario_config("generalized-trot", None, ["gait.sway_window=half"])
+    with pytest.raises(GaitRefused, match=r"_knee needs 2\d\.\d N m of feedforward torque"):
+        run_scenario(cfg, "generalized-trot")
+    assert main(["scenario", "generalized-trot", "--set", "gait.sway_window=half"]) == 2
+    assert "peak torque 18 N m" in capsys.readouterr().err

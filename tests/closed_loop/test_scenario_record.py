@@ -123,18 +123,22 @@ def test_log_time_is_sim_time_and_monotonic(recorded):
 
 
 def test_the_recorded_body_travels_the_result_distance(recorded):
-    """The plant's body x recorded at the first and last walking tick is the distance
-    of the result (the same truth, through the file); leg odometry agrees loosely."""
+    """The plant's centre of mass x recorded at the first and last walking tick is the
+    distance of the result (the same truth, through the file); the body and leg odometry
+    agree loosely (the body's offset from the centre of mass differs between the stand's
+    leg configuration at the walk's start and the walk's)."""
     _, result, _, _, messages = recorded
     gait = {round(m[4]["t"], 6): m[4]["mode"] for m in _by_topic(messages, "/titan/gait")}
     walk_t = sorted(t for t, mode in gait.items() if mode == "walk")
     truth = {round(m[4]["t"], 6): m[4] for m in _by_topic(messages, "/titan/sim_truth")}
-    dx = truth[walk_t[-1]]["body_pos_m"]["x"] - truth[walk_t[0]]["body_pos_m"]["x"]
+    dx = truth[walk_t[-1]]["com_pos_m"]["x"] - truth[walk_t[0]]["com_pos_m"]["x"]
     assert dx == pytest.approx(result["distance_m"], abs=1e-9)
     assert result["distance_m"] > 0.1
+    body_dx = truth[walk_t[-1]]["body_pos_m"]["x"] - truth[walk_t[0]]["body_pos_m"]["x"]
+    assert body_dx == pytest.approx(result["distance_m"], rel=0.15)
     body = {round(m[4]["t"], 6): m[4] for m in _by_topic(messages, "/titan/body")}
     est = body[walk_t[-1]]["estimated"]["x"] - body[walk_t[0]]["estimated"]["x"]
-    assert est == pytest.approx(result["distance_m"], rel=0.1)
+    assert est == pytest.approx(body_dx, rel=0.1)
     planned = body[walk_t[-1]]["planned"]["x"] - body[walk_t[0]]["planned"]["x"]
     # the plan: V times the walk's duration, plus the sway's longitudinal swing at its ends
     assert planned == pytest.approx(result["distance_commanded_m"], abs=0.03)

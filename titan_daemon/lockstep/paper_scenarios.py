@@ -7,16 +7,17 @@ feedback of ``control.feedback`` (``--feedback none|a|b|c|d|bc``).
 
 * ``generalized-trot`` (Fig. 20, 21): the generalized trot with duty factor 0.65 and
   cycle 3 s on flat ground (:data:`GENERALIZED_TROT`), the figures of ``flat-trot``.
-* ``step`` (Fig. 23, 24): duty factor 0.5, cycle 10 s, 0.02 m/s over an unknown leaning
-  step under a right leg (``sim.terrain = step``; its height, position and lean are the
-  ``sim.step_*`` keys) (:data:`STEP_TROT`).
+* ``step`` (Fig. 23, 24): duty factor 0.5, cycle 10 s, 0.01 m/s, the 3D sway, over an
+  unknown leaning step under a right leg (``sim.terrain = step``; its height, position and
+  lean are the ``sim.step_*`` keys) (:data:`STEP_TROT`).
 * ``push`` (Fig. 15-19): standing on one diagonal pair with the other pair lifted, the
   robot is tilted about the support diagonal and released (or pushed), and phi1's peak
   and settling time are reported per feedback method (:func:`run_push`).
 
-Scenario settings are applied on top of the given config only where the scenario
-defines them (the tuples below); ``--set`` overrides of those keys are kept when they
-differ from the config defaults, so a test can run a scenario at another setting.
+Each scenario's own settings (:data:`SETTINGS`, the dicts below) are applied as ``--set``
+overrides before the user's, which always win
+(:func:`titan_daemon.lockstep.scenario.scenario_config`); the runners run the config they
+are given as it is.
 
 What does not hold, and why (measured at the defaults; tests/closed_loop/test_scenario_paper.py
 keeps strict xfails)
@@ -41,20 +42,20 @@ keeps strict xfails)
   forward kinematics (peak 14.4 deg). Not the cause: the sensed tilt and rate lag the plant by
   4 ms (3 deg of phase at 14 rad/s), rate noise 0.8 deg/s rms; moving the model's pivot
   to the sole edge (35 mm) changes the pole by under 1 %.
-* step: bc halves neither the tilt (13.5 deg, 0.61 of none's 22.3) nor avoids swing
-  contact (24, none 11): 15 of them while (c) lowers that very sole, for the reason
-  above. Capping the lowering at the swing sole's tilt-corrected clearance (planned
-  height - n sin(phi1) - attitude.swing_min_height_m) or gating (c) on it removes half of
-  (c)'s reaction and the body tilts more (139 and 167 contacts, phi1_rms 8.2 and 8.1
-  deg). With Bryson weights phi1 20 deg, x 0.02 m the tilt halves (9.3 deg, 0.42) but
-  contacts rise to 73 (the generalized trot improves too: phi1_rms 3.45 deg from 4.65);
-  the default weights are kept (paper fig13's designs use them).
+* step (the 3D sway, 3 cm): the feedforward alone falls onto its swing leg fl (phi1 max
+  17.5 deg); bc halves the tilt (8.6-8.8 deg over noise seeds), but its swing soles still
+  touch (8-9 contacts): with one seed the rear-left knee folds past its joint limit
+  (-2.65 rad, limit -2.6) at 17.5 s and the daemon damps ((b) shifts the body over the
+  falling side, where that knee is already deeply bent by the sway), with the others the
+  robot rests on a swing sole tilted beyond 5 deg. (Measured before the sway was
+  added, with a straight body line: the flat walk tilted as much as the step did.)
 """
 
 from __future__ import annotations
 
 import asyncio
 import dataclasses
+import json
 import math
 import sys
 import time
@@ -79,14 +80,15 @@ __all__ = [
     "PUSH",
     "PUSH_METHODS",
     "SCENARIO_RUNNERS",
+    "SETTINGS",
     "STEP_TROT",
     "run_generalized_trot",
     "run_push",
     "run_push_one",
     "run_step",
+    "settings_overrides",
     "settling_time",
     "tilt_plant",
-    "with_scenario",
 ]
 
 PUSH_METHODS = FEEDBACK_METHODS
@@ -219,16 +221,14 @@ async def run_push_one(
     return out
 
 
-def with_scenario(cfg: Config, settings: dict[str, dict[str, Any]]) -> Config:
-    """cfg with the scenario's settings {section: {key: value}}, each applied only where
-    cfg still has the config default (an explicit ``--set`` of another value wins)."""
-    default = Config()
-    for section, keys in settings.items():
-        cur, ref = getattr(cfg, section), getattr(default, section)
-        changes = {k: v for k, v in keys.items() if getattr(cur, k) == getattr(ref, k)}
-        if changes:
-            cfg = dataclasses.replace(cfg, **{section: dataclasses.replace(cur, **changes)})
-    return cfg
+def settings_overrides(settings: dict[str, dict[str, Any]]) -> list[str]:
+    """A scenario's settings {section: {key: value}} as ``--set`` overrides
+    (``section.key=value``, the value in TOML)."""
+    return [
+        f"{section}.{k}={json.dumps(v)}"
+        for section, keys in settings.items()
+        for k, v in keys.items()
+    ]
 
 
 GENERALIZED_TROT = {
@@ -244,27 +244,34 @@ STEP_TROT = {
     "gait": {
         "duty_factor": 0.5,
         "cycle_s": 10.0,
-        "speed_mps": 0.02,
+        "speed_mps": 0.01,
         "lift_height_m": 0.08,
-        "sway": "none",
+        "sway": "3d",
     },
     "sim": {"terrain": "step"},
 }
-"""Fig. 23, 24: duty factor 0.5, cycle 10 s, 0.02 m/s onto a leaning step under the right
-feet; the step is the sim.step_* keys (height 0.03 m, near edge 0.25 m ahead, lean 5 deg,
-centred under the right feet); lift 0.08 m as for the generalized trot."""
+"""Fig. 23, 24: duty factor 0.5, cycle 10 s, the 3D sway, onto a leaning step under the
+right feet; the step is the sim.step_* keys (height 0.03 m, near edge 0.25 m ahead, lean
+5 deg, centred under the right feet); lift 0.08 m as for the generalized trot. Speed
+0.01 m/s, not the paper's 0.02: at a 5 s two-leg phase the body all but stands on the
+diagonal, so its sideways swing is the stroke's (+-0.09 m at 0.02 m/s), and the support
+knees would need 21.4 N m of this model's 18 N m (the torque check refuses it); at
+0.01 m/s the swing halves and the peak is 15.7 N m."""
 STEP_TROT_S = 20.0  # two cycles: the right front foot lands on the step in the first
 
 PUSH = {"gait": {"lift_height_m": 0.08}}
+
+SETTINGS = {"generalized-trot": GENERALIZED_TROT, "step": STEP_TROT, "push": PUSH}
+"""Each paper scenario's own settings, applied before the user's ``--set``
+(:func:`titan_daemon.lockstep.scenario.scenario_config`)."""
 PUSH_TILT_DEG = 8.0  # beyond what the soles recover by themselves (about 6.5 deg here)
 PUSH_SMALL_TILT_DEG = 4.0  # within it
 PUSH_OBSERVE_S = 3.0
 
 
 def _walk(
-    cfg: Config, settings, walk_s: float, name: str, progress: bool, observer_for: Any = None
+    c: Config, walk_s: float, name: str, progress: bool, observer_for: Any = None
 ) -> dict[str, Any]:
-    c = with_scenario(cfg, settings)
     observer = None if observer_for is None else observer_for("", c, name)
     out = asyncio.run(run_walk(c, walk_s=walk_s, name=name, progress=progress, observer=observer))
     g = c.gait
@@ -295,7 +302,7 @@ def run_generalized_trot(
     """Fig. 20, 21 (:data:`GENERALIZED_TROT`): flat-trot's figures. ``observer_for``: as
     :func:`titan_daemon.lockstep.scenario.run_scenario`'s (one run, label "")."""
     walk = GENERALIZED_TROT_S if duration_s is None else duration_s
-    return _walk(cfg, GENERALIZED_TROT, walk, "generalized-trot", progress, observer_for)
+    return _walk(cfg, walk, "generalized-trot", progress, observer_for)
 
 
 def run_step(
@@ -303,7 +310,7 @@ def run_step(
 ) -> dict:
     """Fig. 23, 24 (:data:`STEP_TROT`): flat-trot's figures over the unknown step."""
     walk = STEP_TROT_S if duration_s is None else duration_s
-    return _walk(cfg, STEP_TROT, walk, "step", progress, observer_for)
+    return _walk(cfg, walk, "step", progress, observer_for)
 
 
 def run_push(
@@ -319,7 +326,7 @@ def run_push(
     too; duration_s is the observation time after the release (default 3 s). JSON: the
     runs, the self-recovery of the uncontrolled robot, and the methods ranked by
     settling time (unrecovered last, by their final tilt)."""
-    c0 = with_scenario(cfg, PUSH)
+    c0 = cfg
     obs = PUSH_OBSERVE_S if duration_s is None else duration_s
     runs = []
     for m in methods:

@@ -16,17 +16,36 @@ import asyncio
 import dataclasses
 import json
 import sys
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from titan_daemon.config import Config
+from titan_daemon.config import Config, load_config
 from titan_daemon.lockstep import paper_scenarios, walks
 from titan_daemon.lockstep.record import ScenarioRecorder, run_paths
-from titan_daemon.lockstep.walks import ObserverFor, run_walk, scenario_runs
+from titan_daemon.lockstep.walks import GaitRefused, ObserverFor, run_walk, scenario_runs
 
-__all__ = ["SCENARIOS", "record_scenario", "recording_labels", "register", "run_scenario"]
+__all__ = [
+    "SCENARIOS",
+    "record_scenario",
+    "recording_labels",
+    "register",
+    "run_scenario",
+    "scenario_config",
+]
 
 SCENARIOS = ("stand", "flat-trot", "energy", "generalized-trot", "step", "push")
+
+
+def scenario_config(
+    name: str, path: str | Path | None = None, overrides: Sequence[str] = ()
+) -> Config:
+    """The config scenario ``name`` runs with: the file at ``path`` (None: the built-in
+    defaults), then the scenario's own settings (``paper_scenarios.SETTINGS``: the
+    paper's gait of that experiment), then ``overrides`` (``--set``), which always win.
+    :func:`run_scenario` runs the config it is given as it is."""
+    settings = paper_scenarios.SETTINGS.get(name, {})
+    return load_config(path, [*paper_scenarios.settings_overrides(settings), *overrides])
 
 
 def recording_labels(name: str) -> list[str] | None:
@@ -135,9 +154,7 @@ def _summary(r: dict[str, Any]) -> str:
 
 
 def _cmd(args: argparse.Namespace) -> int:
-    from titan_daemon.config.args import config_from_args
-
-    cfg = config_from_args(args)
+    cfg = scenario_config(args.name, args.config, args.overrides)
     if args.feedback is not None:
         cfg = dataclasses.replace(
             cfg, control=dataclasses.replace(cfg.control, feedback=args.feedback)
@@ -151,11 +168,18 @@ def _cmd(args: argparse.Namespace) -> int:
 
         try:  # a bad path or an unrecordable scenario fails before the run
             result = record_scenario(cfg, args.name, args.mcap, args.duration, progress)
+        except GaitRefused as e:
+            print(f"titan-daemon scenario: {e}", file=sys.stderr)
+            return 2
         except (RecorderError, ValueError) as e:
             print(f"titan-daemon scenario: --mcap: {e}", file=sys.stderr)
             return 2
     else:
-        result = run_scenario(cfg, args.name, args.duration, progress=progress)
+        try:
+            result = run_scenario(cfg, args.name, args.duration, progress=progress)
+        except GaitRefused as e:
+            print(f"titan-daemon scenario: {e}", file=sys.stderr)
+            return 2
     if args.json:
         print(json.dumps(result))
     else:
@@ -174,7 +198,8 @@ def register(sub: Any) -> None:
         "5 s), flat-trot (walk on flat ground, default 20 s, then stop), energy (flat-trot "
         "with each body trajectory: the analogue of the paper's Table II), generalized-trot "
         "(duty factor 0.65, cycle 3 s: Fig. 20, 21), step (an unknown leaning step under "
-        "the right feet, cycle 10 s, 0.02 m/s: Fig. 23, 24), push (two-leg support released "
+        "the right feet, cycle 10 s, 0.01 m/s, 3D sway: Fig. 23, 24), push (two-leg support "
+        "released "
         "from a tilt about the diagonal, every feedback method: Fig. 15-19; --duration is "
         "the observation time there).",
     )

@@ -23,12 +23,14 @@ from titan_daemon.config import Config
 from titan_daemon.lockstep.metrics import Metrics
 from titan_daemon.lockstep.rig import LockstepRig
 from titan_daemon.lockstep.sequencer import LockstepDaemon
+from titan_daemon.runtime.planning import check_gait
 from titan_daemon.runtime.statemachine import State
 
 __all__ = [
     "ENERGY_SWAYS",
     "FLAT_TROT_S",
     "STAND_HOLD_S",
+    "GaitRefused",
     "ObserverFor",
     "TickObserver",
     "run_walk",
@@ -36,6 +38,11 @@ __all__ = [
 ]
 
 log = logging.getLogger("titan_daemon.lockstep")
+
+
+class GaitRefused(ValueError):
+    """The scenario's gait cannot be walked (joint limits, actuator torque): its reason."""
+
 
 STAND_HOLD_S = 5.0
 FLAT_TROT_S = 20.0
@@ -45,8 +52,8 @@ REST_S = 0.5  # the run goes on this long after the robot stands again (or damps
 READY_TIMEOUT_S = 5.0  # stand_on_start's wait for every joint and fresh sensors
 
 # Called once per control tick after the replies and sensors of that tick are in:
-# observer(t_s, daemon, truth): truth is the plant's after the tick, without the sole
-# forces (Plant.truth(forces=False), the metrics' own). Recording hooks here.
+# observer(t_s, daemon, truth): truth is the plant's after the tick (the metrics' own;
+# with the sole forces while walking). Recording hooks here.
 TickObserver = Callable[[float, LockstepDaemon, Any], None]
 
 # observer_for(label, cfg, run name) -> the observer of that run (or None): label "" for a
@@ -62,9 +69,22 @@ async def run_walk(
     progress: bool = False,
     observer: TickObserver | None = None,
 ) -> dict[str, Any]:
-    """Enable, stand up, (walk for walk_s and stop,) hold (module doc); the JSON result."""
+    """Enable, stand up, (walk for walk_s and stop,) hold (module doc); the JSON result.
+    Raises :class:`GaitRefused` before anything runs when the gait cannot be walked (the
+    daemon's own plan-time check, :func:`titan_daemon.runtime.planning.check_gait`)."""
+    if walk_s is not None:
+        g = cfg.gait
+        params = {
+            "speed_mps": g.speed_mps,
+            "duty_factor": g.duty_factor,
+            "cycle_s": g.cycle_s,
+            "feedback": cfg.control.feedback,
+        }
+        why = check_gait(cfg, params)
+        if why is not None:
+            raise GaitRefused(f"{name}: {why}")
     t_wall = time.perf_counter()
-    metrics = Metrics(cfg.robot.total_mass_kg, cfg.robot.body_height_m, cfg.gait.speed_mps)
+    metrics = Metrics.for_config(cfg)
     stand_up_s = cfg.control.stand_up_s
     async with LockstepRig(cfg) as rig:
         d = LockstepDaemon(cfg, rig)
@@ -85,7 +105,10 @@ async def run_walk(
                 d.mode(t, "stop")
             await d.tick()
             core = d.core
-            truth = rig.sim.truth(forces=False)
+            # the soles' forces (the centre of pressure) only while walking: their decode
+            # is half the cost of a truth
+            walking = core.plan is not None and core.plan.mode == "walk"
+            truth = rig.sim.truth(forces=walking)
             if core.plan is not None:
                 metrics.update(truth, core.plan, rig.period_s, t)
             if observer is not None:
@@ -106,6 +129,8 @@ async def run_walk(
         sim_t = rig.now()
         counters = rig.joints.diagnostics()
         ik_faults = d.core.ik_faults
+        final_state = d.state.value
+        faults = list(d.faults)
     if progress:
         print(file=sys.stderr)
     out = {
@@ -118,6 +143,8 @@ async def run_walk(
     }
     out.update(metrics.result())
     out["realtime_factor"] = sim_t / out["wall_time_s"]
+    out["final_state"] = final_state
+    out["faults"] = faults  # the daemon's fault reasons (each led to damping)
     out["ik_faults"] = ik_faults
     out["missing_replies"] = sum(
         int(v.get("missing", 0)) for v in counters.get("joints", {}).values()
