@@ -15,6 +15,7 @@ import argparse
 import asyncio
 import dataclasses
 import json
+import os
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -35,6 +36,7 @@ __all__ = [
 ]
 
 SCENARIOS = ("stand", "flat-trot", "energy", "generalized-trot", "step", "push")
+COMMANDS = (*SCENARIOS, "sweep")  # sweep: many scenarios, titan_daemon.lockstep.sweep
 
 
 def scenario_config(
@@ -154,6 +156,8 @@ def _summary(r: dict[str, Any]) -> str:
 
 
 def _cmd(args: argparse.Namespace) -> int:
+    if args.name == "sweep":
+        return _sweep(args)
     cfg = scenario_config(args.name, args.config, args.overrides)
     if args.feedback is not None:
         cfg = dataclasses.replace(
@@ -187,6 +191,36 @@ def _cmd(args: argparse.Namespace) -> int:
     return 0
 
 
+def _sweep(args: argparse.Namespace) -> int:
+    from titan_daemon.lockstep import sweep
+
+    grid = dict(sweep.DEFAULT_GRID)
+    for key, values in (
+        ("speed_mps", args.speeds),
+        ("duty_factor", args.duties),
+        ("cycle_s", args.cycles),
+        ("step_height_m", args.heights),
+    ):
+        if values:
+            grid[key] = tuple(values)
+    feedbacks = tuple(args.feedbacks or sweep.FEEDBACKS)
+    load_config(args.config, args.overrides)  # a bad config exits 2 before any worker
+    n = len(sweep.points(grid, feedbacks))
+    if not args.json:
+        print(f"sweep: {n} walks on {args.workers or os.cpu_count()} processes", file=sys.stderr)
+    results = sweep.sweep(
+        grid, feedbacks, workers=args.workers, config=args.config, base=args.overrides
+    )
+    if args.json:
+        for r in results:
+            print(json.dumps(r))
+    else:
+        print(sweep.table(results))
+    if args.png is not None:
+        print(f"map: {sweep.write_map(results, args.png)}", file=sys.stderr)
+    return 0
+
+
 def register(sub: Any) -> None:
     from titan_daemon.config.args import add_config_args
 
@@ -203,7 +237,7 @@ def register(sub: Any) -> None:
         "from a tilt about the diagonal, every feedback method: Fig. 15-19; --duration is "
         "the observation time there).",
     )
-    p.add_argument("name", choices=SCENARIOS)
+    p.add_argument("name", choices=COMMANDS)
     p.add_argument(
         "--duration",
         type=float,
@@ -225,5 +259,25 @@ def register(sub: Any) -> None:
         help="record the run for Foxglove (the daemon's topics, log time = sim time); "
         "energy writes one file per run, FILE's stem + '-<sway>.mcap'",
     )
+    g = p.add_argument_group(
+        "sweep",
+        "scenario sweep: the grid and the map (default grid: "
+        "speed 0.05-0.4 m/s, duty 0.5-0.75, cycle 0.6-3 s, step 0 and 4 cm)",
+    )
+    for flag, help_ in (
+        ("--speeds", "speeds [m/s]"),
+        ("--duties", "duty factors"),
+        ("--cycles", "cycles [s]"),
+        ("--heights", "step heights [m] (0: flat ground)"),
+    ):
+        g.add_argument(flag, type=float, nargs="+", metavar="X", help=help_)
+    g.add_argument(
+        "--feedbacks",
+        nargs="+",
+        choices=("none", "a", "b", "c", "d", "bc"),
+        help="feedback settings walked at every point (default: none bc)",
+    )
+    g.add_argument("--workers", type=int, default=None, help="processes (default: the cores)")
+    g.add_argument("--png", default=None, metavar="FILE", help="write the map as PNG")
     add_config_args(p)
     p.set_defaults(func=_cmd)
