@@ -65,13 +65,20 @@ def test_flat_trot_20_s_meets_the_issue_criteria(speed):
 @pytest.mark.parametrize("speed", SPEEDS)
 def test_energy_3d_sway_costs_less_than_the_lateral_sway(speed):
     """Table II's ordering: the 3D sway trajectory needs less energy and has a lower
-    specific resistance than the conventional lateral-only one."""
-    cfg = config(speed)
+    specific resistance than the conventional lateral-only one. (At 0.2 m/s the lateral
+    sway asks a knee for more torque than the actuators give: the energy scenario walks it
+    with gait.torque_check = report, and the result says so.)"""
+    cfg = scenario.scenario_config(
+        "energy", None, [] if speed is None else [f"gait.speed_mps={speed}"]
+    )
     runs = {}
     for sway in ("lateral", "3d"):
         c = dataclasses.replace(cfg, gait=dataclasses.replace(cfg.gait, sway=sway))
         runs[sway] = scenario.run_scenario(c, "flat-trot", duration_s=8.0)
     assert not runs["3d"]["fell"] and not runs["lateral"]["fell"]
+    assert runs["3d"]["torque_check"] is None
+    if speed is None:
+        assert "feedforward torque" in runs["lateral"]["torque_check"]
     assert runs["3d"]["energy_j"] < runs["lateral"]["energy_j"], runs
     assert runs["3d"]["specific_resistance"] < runs["lateral"]["specific_resistance"], runs
 

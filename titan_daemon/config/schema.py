@@ -157,6 +157,13 @@ class GaitConfig:
         min=0.1,
         max=60.0,
     )
+    torque_check: str = key(
+        "refuse",
+        "a walk whose feedforward exceeds the actuators' torque (gait.max_torque_fraction, "
+        "actuator.*_torque_nm): refuse it, or walk it and report the excess (the scenarios' "
+        "torque_check key; for comparing trajectories the actuators cannot all carry)",
+        choices=("refuse", "report"),
+    )
     max_torque_fraction: float = key(
         0.9,
         "a walk is refused when its feedforward torque of any joint exceeds this fraction "

@@ -44,9 +44,10 @@ def scenario_config(
 ) -> Config:
     """The config scenario ``name`` runs with: the file at ``path`` (None: the built-in
     defaults), then the scenario's own settings (``paper_scenarios.SETTINGS``: the
-    paper's gait of that experiment), then ``overrides`` (``--set``), which always win.
+    paper's gait of that experiment; ``walks.SETTINGS``), then ``overrides``
+    (``--set``), which always win.
     :func:`run_scenario` runs the config it is given as it is."""
-    settings = paper_scenarios.SETTINGS.get(name, {})
+    settings = {**walks.SETTINGS, **paper_scenarios.SETTINGS}.get(name, {})
     return load_config(path, [*paper_scenarios.settings_overrides(settings), *overrides])
 
 

@@ -29,6 +29,7 @@ from titan_daemon.runtime.statemachine import State
 __all__ = [
     "ENERGY_SWAYS",
     "FLAT_TROT_S",
+    "SETTINGS",
     "STAND_HOLD_S",
     "GaitRefused",
     "ObserverFor",
@@ -47,6 +48,10 @@ class GaitRefused(ValueError):
 STAND_HOLD_S = 5.0
 FLAT_TROT_S = 20.0
 ENERGY_SWAYS = ("lateral", "lateral_longitudinal", "3d", "none")
+SETTINGS = {"energy": {"gait": {"torque_check": "report"}}}
+"""The walks' own settings (as paper_scenarios.SETTINGS): energy compares body trajectories
+of which the conventional ones ask more torque than the actuators give at 0.2 m/s (the
+lateral sway: 21.6 N m at a knee), so it walks them and reports the excess."""
 WALK_AFTER_STAND_S = 1.0  # standing before the walk request
 REST_S = 0.5  # the run goes on this long after the robot stands again (or damps)
 READY_TIMEOUT_S = 5.0  # stand_on_start's wait for every joint and fresh sensors
@@ -83,6 +88,11 @@ async def run_walk(
         why = check_gait(cfg, params)
         if why is not None:
             raise GaitRefused(f"{name}: {why}")
+        # with gait.torque_check = report: the excess the walk is run with
+        report = cfg.gait.torque_check == "report"
+        torque_check = check_gait(cfg, params, torque=True) if report else None
+    else:
+        torque_check = None
     t_wall = time.perf_counter()
     metrics = Metrics.for_config(cfg)
     stand_up_s = cfg.control.stand_up_s
@@ -143,6 +153,7 @@ async def run_walk(
     }
     out.update(metrics.result())
     out["realtime_factor"] = sim_t / out["wall_time_s"]
+    out["torque_check"] = torque_check  # why the actuators cannot carry the plan, or None
     out["final_state"] = final_state
     out["faults"] = faults  # the daemon's fault reasons (each led to damping)
     out["ik_faults"] = ik_faults

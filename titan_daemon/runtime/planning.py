@@ -29,7 +29,9 @@ def plan_walk(
     return ctl, params, start
 
 
-def check_gait(cfg: Config, params: dict[str, Any], samples: int = 200) -> str | None:
+def check_gait(
+    cfg: Config, params: dict[str, Any], samples: int = 200, *, torque: bool | None = None
+) -> str | None:
     """Why ``params`` cannot be walked, or None: a walk is planned on a scratch controller;
     its feedforward over the pre-sway and the first two cycles must be reachable within the
     joint limits, and over the two cycles within the actuators' torque (peak:
@@ -37,7 +39,8 @@ def check_gait(cfg: Config, params: dict[str, Any], samples: int = 200) -> str |
     cycle: ``actuator.continuous_torque_nm``). The pre-sway is not held to the torque
     limits: it is the controller's start, not the gait, and at the default trot it briefly
     needs about 5 % more than the peak torque (the scenarios report the saturation it
-    causes). The worst joint is named. Pure and slow (~40 ms; the first feedback design
+    causes). The worst joint is named. ``torque``: check the torque (default: unless
+    ``gait.torque_check`` is ``report``). Pure and slow (~40 ms; the first feedback design
     ~1.5 s): run it off the loop."""
     try:
         ctl, _, start = plan_walk(TrotController(cfg), dict(params), 0.0)
@@ -53,6 +56,10 @@ def check_gait(cfg: Config, params: dict[str, Any], samples: int = 200) -> str |
             times.append(t)
     except (ValueError, ArithmeticError) as e:
         return f"gait {params} cannot be walked: {e}"
+    if torque is None:
+        torque = cfg.gait.torque_check == "refuse"
+    if not torque:
+        return None
     tau = np.abs(np.asarray(taus))  # (samples, 4, 3)
     times_a = np.asarray(times)
     walk = tau[times_a >= start]
