@@ -1,5 +1,5 @@
-"""Timing helper shared by the benchmark scripts (run as ``python -m tests.bench.bench_x``,
-which puts this folder on sys.path)."""
+"""Timing helper shared by the benchmark scripts (run from the repository root as
+``python -m tests.bench.bench_x``)."""
 
 from __future__ import annotations
 

@@ -16,7 +16,8 @@ from hypothesis import strategies as st
 from scipy.optimize import minimize, minimize_scalar
 
 from titan_daemon.control import sway
-from titan_daemon.control.sway import G, SwayTrajectory
+from titan_daemon.control.gravity import G
+from titan_daemon.control.sway import SwayTrajectory
 
 TH30 = math.radians(30.0)
 PAPER = {"T": 1.0, "H": 0.2, "L": 0.2, "theta": TH30}

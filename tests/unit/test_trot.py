@@ -11,9 +11,9 @@ import numpy as np
 import pytest
 
 from titan_daemon.config import LEGS, Config, load_config
+from titan_daemon.control.gravity import G
 from titan_daemon.control.mass import MassModel, support_weights
 from titan_daemon.control.support import line_distance
-from titan_daemon.control.sway import G
 from titan_daemon.control.trot import TrotController, posture_blend, quintic
 
 DT = 0.002

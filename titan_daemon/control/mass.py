@@ -10,8 +10,8 @@ from collections.abc import Sequence
 import numpy as np
 
 from titan_daemon.config import RobotConfig
+from titan_daemon.control.gravity import G
 from titan_daemon.control.kinematics import SIDE_X, SIDE_Y
-from titan_daemon.control.sway import G
 
 
 class MassModel:

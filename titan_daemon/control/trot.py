@@ -118,6 +118,7 @@ import numpy as np
 
 from titan_daemon.config import LEGS, Config
 from titan_daemon.control.gait import PAIRS, GaitSchedule, GaitState
+from titan_daemon.control.gravity import G
 from titan_daemon.control.kinematics import SIDE_X, SIDE_Y, LegKinematics
 from titan_daemon.control.mass import MassModel, support_weights
 from titan_daemon.control.plan import (
@@ -129,7 +130,7 @@ from titan_daemon.control.plan import (
     RobotState,
 )
 from titan_daemon.control.support import support_line
-from titan_daemon.control.sway import OPTIMA, G, SwayTrajectory
+from titan_daemon.control.sway import OPTIMA, SwayTrajectory
 from titan_daemon.control.swing import SwingProfile
 
 __all__ = [
