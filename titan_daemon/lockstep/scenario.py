@@ -15,18 +15,40 @@ import argparse
 import asyncio
 import dataclasses
 import json
+import os
 import sys
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from titan_daemon.config import Config
+from titan_daemon.config import Config, load_config
 from titan_daemon.lockstep import paper_scenarios, walks
 from titan_daemon.lockstep.record import ScenarioRecorder, run_paths
-from titan_daemon.lockstep.walks import ObserverFor, run_walk, scenario_runs
+from titan_daemon.lockstep.walks import GaitRefused, ObserverFor, run_walk, scenario_runs
 
-__all__ = ["SCENARIOS", "record_scenario", "recording_labels", "register", "run_scenario"]
+__all__ = [
+    "SCENARIOS",
+    "record_scenario",
+    "recording_labels",
+    "register",
+    "run_scenario",
+    "scenario_config",
+]
 
 SCENARIOS = ("stand", "flat-trot", "energy", "generalized-trot", "step", "push")
+COMMANDS = (*SCENARIOS, "sweep")  # sweep: many scenarios, titan_daemon.lockstep.sweep
+
+
+def scenario_config(
+    name: str, path: str | Path | None = None, overrides: Sequence[str] = ()
+) -> Config:
+    """The config scenario ``name`` runs with: the file at ``path`` (None: the built-in
+    defaults), then the scenario's own settings (``paper_scenarios.SETTINGS``: the
+    paper's gait of that experiment; ``walks.SETTINGS``), then ``overrides``
+    (``--set``), which always win.
+    :func:`run_scenario` runs the config it is given as it is."""
+    settings = {**walks.SETTINGS, **paper_scenarios.SETTINGS}.get(name, {})
+    return load_config(path, [*paper_scenarios.settings_overrides(settings), *overrides])
 
 
 def recording_labels(name: str) -> list[str] | None:
@@ -135,9 +157,9 @@ def _summary(r: dict[str, Any]) -> str:
 
 
 def _cmd(args: argparse.Namespace) -> int:
-    from titan_daemon.config.args import config_from_args
-
-    cfg = config_from_args(args)
+    if args.name == "sweep":
+        return _sweep(args)
+    cfg = scenario_config(args.name, args.config, args.overrides)
     if args.feedback is not None:
         cfg = dataclasses.replace(
             cfg, control=dataclasses.replace(cfg.control, feedback=args.feedback)
@@ -151,15 +173,52 @@ def _cmd(args: argparse.Namespace) -> int:
 
         try:  # a bad path or an unrecordable scenario fails before the run
             result = record_scenario(cfg, args.name, args.mcap, args.duration, progress)
+        except GaitRefused as e:
+            print(f"titan-daemon scenario: {e}", file=sys.stderr)
+            return 2
         except (RecorderError, ValueError) as e:
             print(f"titan-daemon scenario: --mcap: {e}", file=sys.stderr)
             return 2
     else:
-        result = run_scenario(cfg, args.name, args.duration, progress=progress)
+        try:
+            result = run_scenario(cfg, args.name, args.duration, progress=progress)
+        except GaitRefused as e:
+            print(f"titan-daemon scenario: {e}", file=sys.stderr)
+            return 2
     if args.json:
         print(json.dumps(result))
     else:
         print(_summary(result))
+    return 0
+
+
+def _sweep(args: argparse.Namespace) -> int:
+    from titan_daemon.lockstep import sweep
+
+    grid = dict(sweep.DEFAULT_GRID)
+    for key, values in (
+        ("speed_mps", args.speeds),
+        ("duty_factor", args.duties),
+        ("cycle_s", args.cycles),
+        ("step_height_m", args.heights),
+    ):
+        if values:
+            grid[key] = tuple(values)
+    feedbacks = tuple(args.feedbacks or sweep.FEEDBACKS)
+    load_config(args.config, args.overrides)  # a bad config exits 2 before any worker
+    n = len(sweep.points(grid, feedbacks))
+    if not args.json:
+        print(f"sweep: {n} walks on {args.workers or os.cpu_count()} processes", file=sys.stderr)
+    results = sweep.sweep(
+        grid, feedbacks, workers=args.workers, config=args.config, base=args.overrides
+    )
+    if args.json:
+        for r in results:
+            print(json.dumps(r))
+    else:
+        print(sweep.table(results))
+    if args.png is not None:
+        print(f"map: {sweep.write_map(results, args.png)}", file=sys.stderr)
     return 0
 
 
@@ -174,11 +233,12 @@ def register(sub: Any) -> None:
         "5 s), flat-trot (walk on flat ground, default 20 s, then stop), energy (flat-trot "
         "with each body trajectory: the analogue of the paper's Table II), generalized-trot "
         "(duty factor 0.65, cycle 3 s: Fig. 20, 21), step (an unknown leaning step under "
-        "the right feet, cycle 10 s, 0.02 m/s: Fig. 23, 24), push (two-leg support released "
+        "the right feet, cycle 10 s, 0.01 m/s, 3D sway: Fig. 23, 24), push (two-leg support "
+        "released "
         "from a tilt about the diagonal, every feedback method: Fig. 15-19; --duration is "
         "the observation time there).",
     )
-    p.add_argument("name", choices=SCENARIOS)
+    p.add_argument("name", choices=COMMANDS)
     p.add_argument(
         "--duration",
         type=float,
@@ -200,5 +260,25 @@ def register(sub: Any) -> None:
         help="record the run for Foxglove (the daemon's topics, log time = sim time); "
         "energy writes one file per run, FILE's stem + '-<sway>.mcap'",
     )
+    g = p.add_argument_group(
+        "sweep",
+        "scenario sweep: the grid and the map (default grid: "
+        "speed 0.05-0.4 m/s, duty 0.5-0.75, cycle 0.6-3 s, step 0 and 4 cm)",
+    )
+    for flag, help_ in (
+        ("--speeds", "speeds [m/s]"),
+        ("--duties", "duty factors"),
+        ("--cycles", "cycles [s]"),
+        ("--heights", "step heights [m] (0: flat ground)"),
+    ):
+        g.add_argument(flag, type=float, nargs="+", metavar="X", help=help_)
+    g.add_argument(
+        "--feedbacks",
+        nargs="+",
+        choices=("none", "a", "b", "c", "d", "bc"),
+        help="feedback settings walked at every point (default: none bc)",
+    )
+    g.add_argument("--workers", type=int, default=None, help="processes (default: the cores)")
+    g.add_argument("--png", default=None, metavar="FILE", help="write the map as PNG")
     add_config_args(p)
     p.set_defaults(func=_cmd)
