@@ -144,7 +144,25 @@ def build_model(cfg: Config) -> mujoco.MjModel:
         _add_step(spec, sim)
     elif sim.terrain == "rough":
         _add_rough(spec, sim)
+    if sim.payload_kg > 0:
+        _add_payload(spec, sim)
     return spec.compile()
+
+
+def _add_payload(spec: mujoco.MjSpec, sim: SimConfig) -> None:
+    """A 4 cm box of payload_kg fixed to the torso at payload_offset_m, touching nothing: a
+    mass and a centre-of-mass shift the controller's model does not have."""
+    body = spec.body("torso").add_body(name="payload")
+    body.pos = list(sim.payload_offset_m)
+    body.add_geom(
+        name="payload",
+        type=mujoco.mjtGeom.mjGEOM_BOX,
+        size=[0.02, 0.02, 0.02],
+        mass=sim.payload_kg,
+        contype=0,
+        conaffinity=0,
+        rgba=[0.8, 0.2, 0.2, 1.0],
+    )
 
 
 def _add_step(spec: mujoco.MjSpec, sim: SimConfig) -> None:

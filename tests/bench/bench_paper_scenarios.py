@@ -2,7 +2,7 @@
 
     python -m tests.bench.bench_paper_scenarios [--seeds 0 1 2] [--only generalized-trot]
 
-Runs generalized-trot and step (none vs bc) and the 8 deg push (none vs bc), each with the
+Runs generalized-trot, step and payload (none vs bc) and the 8 deg push (none vs bc), each with the
 sensor-noise seeds given (``sim.seed``). The spread over seeds tells a robust figure from a
 chaotic one: a run that collapses onto its swing legs gives figures that move by degrees
 from one seed (or one MuJoCo release) to the next. Such comparisons are reported here, not
@@ -55,6 +55,10 @@ CASES = {
     "step": (
         lambda fb, s: walk("step", fb, s),
         ("phi1_rms_deg", "phi1_max_deg", "swing_contacts"),
+    ),
+    "payload": (
+        lambda fb, s: walk("payload", fb, s),
+        ("phi1_max_deg", "swing_contacts", "lateral_drift_m"),
     ),
     "push-8deg": (push, ("phi1_peak_deg", "phi1_final_deg", "swing_contact_ticks")),
 }

@@ -89,15 +89,20 @@ def tick_split(cfg: Any, walk_s: float) -> dict[str, float]:
         us["simulator: joints answer"],
         us["simulator: physics + sensors"],
     )
-    out = {"lockstep tick (all CAN work)": tick}
-    out["  simulator: joints answer"] = answer
-    out["  simulator: physics + sensors"] = physics
-    out["  drivers + virtual CAN"] = tick - answer - physics
-    out.update((k, v) for k, v in us.items() if k not in out and not k.startswith("simulator"))
-    out["rest (loop, targets, stand-up blend)"] = wall / ticks * 1e6 - sum(
-        v for k, v in out.items() if not k.startswith("  ")
-    )
-    out["total per tick"] = wall / ticks * 1e6
+    # the daemon tick contains the lockstep tick and the controller step (nested timers)
+    daemon, step = us["daemon tick (ControlCore + CAN)"], us["controller step"]
+    out = {"daemon tick": daemon}
+    out["  lockstep tick (all CAN work)"] = tick
+    out["    simulator: joints answer"] = answer
+    out["    simulator: physics + sensors"] = physics
+    out["    drivers + virtual CAN"] = tick - answer - physics
+    out["  controller step"] = step
+    out["  ControlCore (checks, estimate, targets)"] = daemon - tick - step
+    out["plant truth (metrics)"] = us["plant truth (metrics)"]
+    out["metrics"] = us["metrics"]
+    total = wall / ticks * 1e6
+    out["rest (loop, sequencing)"] = total - daemon - out["plant truth (metrics)"] - out["metrics"]
+    out["total per tick"] = total
     return out
 
 

@@ -36,8 +36,10 @@ def _with(cfg: Config, **sections) -> Config:
 
 
 def test_scenarios_are_registered():
-    for name in ("generalized-trot", "step", "push"):
+    for name in ("generalized-trot", "step", "push", "payload"):
         assert name in SCENARIOS
+    cfg = scenario_config("payload", None, ["sim.payload_kg=3"])
+    assert cfg.sim.payload_kg == 3.0 and cfg.sim.payload_offset_m == (0.0, 0.15, 0.06)
 
 
 def test_scenario_settings_yield_to_every_explicit_override():

@@ -330,3 +330,20 @@ def test_quat_to_rpy_matches_mujoco_rotation_matrices():
         mujoco.mju_mulQuat(qyx, qy, qx)
         mujoco.mju_mulQuat(q, qz, qyx)
         np.testing.assert_allclose(quat_to_rpy(q), [roll, pitch, yaw], atol=1e-12)
+
+
+def test_a_payload_adds_its_mass_where_it_is_fixed():
+    """sim.payload_kg at sim.payload_offset_m (body frame): the plant's mass grows by it and
+    the robot's centre of mass moves by m * offset / total, which the controller's model
+    does not know."""
+    bare = _plant()
+    loaded = _plant("sim.payload_kg=2.0", "sim.payload_offset_m=[0.0, 0.15, 0.06]")
+    m0 = float(mujoco.mj_getTotalmass(bare.model))
+    m1 = float(mujoco.mj_getTotalmass(loaded.model))
+    assert m1 == pytest.approx(m0 + 2.0)
+    for p in (bare, loaded):
+        mujoco.mj_forward(p.model, p.data)
+    c0 = bare.truth(forces=False).com_pos_m
+    c1 = loaded.truth(forces=False).com_pos_m
+    np.testing.assert_allclose(c1[:2] - c0[:2], [0.0, 2.0 * 0.15 / m1], atol=2e-3)
+    assert loaded.model.geom("payload").contype == 0  # touches nothing

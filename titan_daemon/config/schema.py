@@ -464,6 +464,15 @@ class SimConfig:
         (0.0, 50.0, 0.0), "push force in the world frame", length=3
     )
     push_duration_s: float = key(0.1, "duration of the push", min=0.0, max=5)
+    payload_kg: float = key(
+        0.0,
+        "a mass fixed to the body that the controller does not know (0: none)",
+        min=0.0,
+        max=20.0,
+    )
+    payload_offset_m: tuple[float, ...] = key(
+        (0.0, 0.15, 0.06), "where the payload sits in the body frame (from its centre)", length=3
+    )
 
 
 @dataclass(frozen=True)

@@ -83,6 +83,7 @@ __all__ = [
     "SETTINGS",
     "STEP_TROT",
     "run_generalized_trot",
+    "run_payload",
     "run_push",
     "run_push_one",
     "run_step",
@@ -261,7 +262,23 @@ STEP_TROT_S = 20.0  # two cycles: the right front foot lands on the step in the 
 
 PUSH = {"gait": {"lift_height_m": 0.08}}
 
-SETTINGS = {"generalized-trot": GENERALIZED_TROT, "step": STEP_TROT, "push": PUSH}
+PAYLOAD = {"sim": {"payload_kg": 2.0, "payload_offset_m": [0.0, 0.15, 0.06]}}
+"""Beyond the paper: the flat trot with 2 kg the controller does not know, on the body's
+left edge (the whole robot's centre of mass 1.4 cm to the left, 10 % more weight).
+Measured (MuJoCo 4.1.0): without feedback phi1 max 8.9 deg, 50 swing contacts, 0.52 m of
+sideways drift over 2.3 m; with bc phi1 max 13.1 deg, 41 contacts, 0.10 m of drift and 13 %
+of the ticks at a joint's peak torque. The regulators, designed for a tilt about a
+diagonal the feedforward keeps the ZMP on, do not correct a constant CoM offset: they
+fight its tilt in every two-leg phase and saturate. (A CoM estimate from the sole forces
+fed back into the plan would; not built.)"""
+PAYLOAD_S = 12.0
+
+SETTINGS = {
+    "generalized-trot": GENERALIZED_TROT,
+    "step": STEP_TROT,
+    "push": PUSH,
+    "payload": PAYLOAD,
+}
 """Each paper scenario's own settings, applied before the user's ``--set``
 (:func:`titan_daemon.lockstep.scenario.scenario_config`)."""
 PUSH_TILT_DEG = 8.0  # beyond what the soles recover by themselves (about 6.5 deg here)
@@ -303,6 +320,16 @@ def run_generalized_trot(
     :func:`titan_daemon.lockstep.scenario.run_scenario`'s (one run, label "")."""
     walk = GENERALIZED_TROT_S if duration_s is None else duration_s
     return _walk(cfg, walk, "generalized-trot", progress, observer_for)
+
+
+def run_payload(
+    cfg: Config, duration_s: float | None = None, progress: bool = False, observer_for: Any = None
+) -> dict:
+    """:data:`PAYLOAD`: flat-trot's figures with a mass the controller does not know."""
+    walk = PAYLOAD_S if duration_s is None else duration_s
+    out = _walk(cfg, walk, "payload", progress, observer_for)
+    out["payload"] = {"kg": cfg.sim.payload_kg, "offset_m": list(cfg.sim.payload_offset_m)}
+    return out
 
 
 def run_step(
@@ -360,6 +387,7 @@ def run_push(
 
 SCENARIO_RUNNERS = {
     "generalized-trot": run_generalized_trot,
+    "payload": run_payload,
     "step": run_step,
     "push": run_push,
 }

@@ -35,7 +35,7 @@ __all__ = [
     "scenario_config",
 ]
 
-SCENARIOS = ("stand", "flat-trot", "energy", "generalized-trot", "step", "push")
+SCENARIOS = ("stand", "flat-trot", "energy", "generalized-trot", "step", "push", "payload")
 COMMANDS = (*SCENARIOS, "sweep")  # sweep: many scenarios, titan_daemon.lockstep.sweep
 
 
@@ -83,7 +83,7 @@ def run_scenario(
         if name == "energy":
             return {"scenario": "energy", "feedback": cfg.control.feedback, "runs": results}
         return results[0]
-    if name in ("generalized-trot", "step", "push"):
+    if name in ("generalized-trot", "step", "push", "payload"):
         SCENARIO_RUNNERS = paper_scenarios.SCENARIO_RUNNERS
         if name != "push":
             return SCENARIO_RUNNERS[name](cfg, duration_s, progress, observer_for)
@@ -234,9 +234,9 @@ def register(sub: Any) -> None:
         "with each body trajectory: the analogue of the paper's Table II), generalized-trot "
         "(duty factor 0.65, cycle 3 s: Fig. 20, 21), step (an unknown leaning step under "
         "the right feet, cycle 10 s, 0.01 m/s, 3D sway: Fig. 23, 24), push (two-leg support "
-        "released "
-        "from a tilt about the diagonal, every feedback method: Fig. 15-19; --duration is "
-        "the observation time there).",
+        "released from a tilt about the diagonal, every feedback method: Fig. 15-19; "
+        "--duration is the observation time there), payload (flat-trot with 2 kg the "
+        "controller does not know), sweep (a map over speed, duty, cycle and step height).",
     )
     p.add_argument("name", choices=COMMANDS)
     p.add_argument(
