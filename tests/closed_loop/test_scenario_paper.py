@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import asyncio
 import dataclasses
+import json
 import math
 
 import pytest
@@ -126,7 +127,9 @@ def _walk(name: str, feedback: str, **sections) -> dict:
     """Scenario ``name`` at its default duration with ``feedback`` and config overrides
     per section (``gait={...}``, ``sim={...}``), applied as ``--set`` would."""
     overrides = [f"control.feedback={feedback}"]
-    overrides += [f"{sec}.{k}={v!r}" for sec, keys in sections.items() for k, v in keys.items()]
+    overrides += [
+        f"{sec}.{k}={json.dumps(v)}" for sec, keys in sections.items() for k, v in keys.items()
+    ]
     return run_scenario(scenario_config(name, None, overrides), name, None)
 
 
@@ -208,3 +211,17 @@ def test_a_gait_the_actuators_cannot_carry_is_refused_before_the_run(capsys):
         run_scenario(cfg, "generalized-trot")
     assert main(["scenario", "generalized-trot", "--set", "gait.sway_window=half"]) == 2
     assert "peak torque 18 N m" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(200)
+def test_the_centre_of_mass_measured_standing_levels_the_walk_with_an_unknown_payload():
+    """2 kg on the body's left edge: the controller measures the centre of mass from its
+    joint torques while it stands (control.com_estimation) and plans the model's off by
+    the difference. Measured (MuJoCo 4.0.1 and 4.1.0 alike): phi1 max 8.9 -> 1.2 deg,
+    swing contacts 50 -> 11, sideways drift 0.52 -> -0.08 m."""
+    off = _walk("payload", "none", control={"com_estimation": False})
+    on = _walk("payload", "none")
+    assert off["phi1_max_deg"] > 5.0 and off["lateral_drift_m"] > 0.3
+    assert on["phi1_max_deg"] < 3.0 and abs(on["lateral_drift_m"]) < 0.2
+    assert on["swing_contacts"] < off["swing_contacts"] / 2

@@ -501,6 +501,12 @@ class ControlConfig:
         5, "a joint missing this many consecutive replies is a fault", min=1, max=1000
     )
     tilt_limit_deg: float = key(30.0, "|roll| or |pitch| beyond this is a fault", min=1, max=90)
+    com_estimation: bool = key(
+        True,
+        "measure the centre of mass from the joint torques while standing (the soles' loads "
+        "from J^T) and walk with the model's centre of mass planned off by the difference, "
+        "so that the true one follows the sway (a payload, a model error)",
+    )
     joint_limit_margin_rad: float = key(
         0.05, "a measured joint angle beyond its limit by this much is a fault", min=0, max=1
     )

@@ -6,6 +6,8 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -175,3 +177,57 @@ def _det3(m) -> float:
         - m[0][1] * (m[1][0] * m[2][2] - m[1][2] * m[2][0])
         + m[0][2] * (m[1][0] * m[2][1] - m[1][1] * m[2][0])
     )
+
+
+def support_loads(kin: Any, mass: MassModel, q_rad: np.ndarray, tau_nm: np.ndarray) -> np.ndarray:
+    """(4,) vertical load (N) each sole carries, from the measured joint torques: the sole's
+    force on the ground f solves J^T f = tau - (the leg links' own weight), statics; the
+    load is -f_z (body frame, ~ the world's while the body is level)."""
+    J = kin.jacobian(q_rad)
+    rhs = np.asarray(tau_nm, dtype=float) - mass.gravity_torques(q_rad)
+    f = np.linalg.solve(np.swapaxes(J, -1, -2), rhs[..., None])[..., 0]
+    return -f[:, 2]
+
+
+@dataclass
+class CoMEstimator:
+    """The robot's centre of mass in the body frame and its mass, measured while it stands
+    still on four feet: the centre of pressure of the soles' loads (:func:`support_loads`,
+    force-weighted foot points from forward kinematics) is then the centre of mass's
+    projection, and the loads sum to the weight. Averages ``update`` samples; a payload or
+    a model error shows as :meth:`bias_m` (measured minus the model's stand CoM, x y)."""
+
+    model_com_xy_m: tuple[float, float] = (0.0, 0.0)
+    min_samples: int = 100
+    max_bias_m: float = 0.05
+    _sum_xy: np.ndarray = field(default_factory=lambda: np.zeros(2))
+    _sum_load: float = 0.0
+    n: int = 0
+
+    def reset(self) -> None:
+        self._sum_xy, self._sum_load, self.n = np.zeros(2), 0.0, 0
+
+    def update(self, feet_body_m: np.ndarray, loads_n: np.ndarray) -> None:
+        """One sample: the soles (4, 3) in the body frame and their loads (4,), N."""
+        total = float(np.sum(loads_n))
+        if not total > 0.0 or np.any(loads_n < 0.0):
+            return  # a sole pulls: not a stand on four feet
+        cop = (np.asarray(feet_body_m)[:, :2] * np.asarray(loads_n)[:, None]).sum(0) / total
+        self._sum_xy += cop
+        self._sum_load += total
+        self.n += 1
+
+    def bias_m(self) -> tuple[float, float]:
+        """The measured centre of mass minus the model's (x, y), clamped to
+        ``max_bias_m``; (0, 0) before ``min_samples`` samples."""
+        if self.n < self.min_samples:
+            return (0.0, 0.0)
+        b = self._sum_xy / self.n - np.asarray(self.model_com_xy_m)
+        r = float(np.hypot(*b))
+        if r > self.max_bias_m:
+            b = b * (self.max_bias_m / r)
+        return (float(b[0]), float(b[1]))
+
+    def weight_n(self) -> float | None:
+        """The measured weight (N), or None before ``min_samples`` samples."""
+        return self._sum_load / self.n if self.n >= self.min_samples else None

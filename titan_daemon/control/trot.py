@@ -275,6 +275,9 @@ class _Walk:
     # Generalized trot: the two-leg window of a half cycle begins (beta - 0.5) T after its
     # start; the CoM's phase clock runs this much behind the walk's (0 otherwise).
     sway_delay: float = 0.0
+    # The model's CoM is planned this far (x, y, m) from the sway so that the true one,
+    # measured this far from the model's while standing, follows it (com_bias_m).
+    com_bias: tuple[float, float] = (0.0, 0.0)
 
 
 @dataclass
@@ -318,6 +321,11 @@ class TrotController:
         feet[:, :2] = self.nominal_xy + xy
         self._stand_feet = feet
         self._walk: _Walk | None = None
+
+    com_bias_m: tuple[float, float] = (0.0, 0.0)
+    """Where the robot's true centre of mass sits relative to the model's in the stand
+    (x, y, m; from :class:`titan_daemon.control.mass.CoMEstimator`): the next walk plans the
+    model's centre of mass this much off the sway so that the true one follows it."""
 
     def transition_s(self, cycle_s: float) -> float:
         """Duration of the four-leg pre-sway before a walk and post-sway after it, s."""
@@ -394,6 +402,7 @@ class TrotController:
         else:
             stroke = L / 2.0
         w = _Walk(schedule, traj, c0, stroke, V, t, start, feet0, H, coef)
+        w.com_bias = (float(self.com_bias_m[0]), float(self.com_bias_m[1]))
         w.sway_s = sway_s
         w.sway_delay = (T / 2.0 - sway_s) / 2.0 if window else 0.0
         if intermittent and coef is not None:
@@ -448,9 +457,10 @@ class TrotController:
         """Planned centre of mass (p, v, a) of the periodic walk at tau = t - start >= 0
         (world frame): phase k of the sway is phase 0 mirrored in y (k odd) and shifted by
         k strokes (the scalar closed form of ``SwayTrajectory.cycle_state``)."""
+        bx, by = w.com_bias
         if w.coef is None:
-            x = w.c0 - w.stroke / 2.0 + w.speed * tau
-            return [x, 0.0, w.com_height], [w.speed, 0.0, 0.0], [0.0, 0.0, 0.0]
+            x = w.c0 - w.stroke / 2.0 + w.speed * tau - bx
+            return [x, -by, w.com_height], [w.speed, 0.0, 0.0], [0.0, 0.0, 0.0]
         half = w.schedule.cycle_s / 2.0
         tau = tau - w.sway_delay
         k = math.floor(tau / half)
@@ -470,7 +480,8 @@ class TrotController:
             p, v, a = self._sway_at(w.coef, tp)
         if k % 2:
             p[1], v[1], a[1] = -p[1], -v[1], -a[1]
-        p[0] += w.c0 + k * w.stroke
+        p[0] += w.c0 + k * w.stroke - bx
+        p[1] -= by
         return p, v, a
 
     @staticmethod

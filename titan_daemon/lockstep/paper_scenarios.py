@@ -265,12 +265,13 @@ PUSH = {"gait": {"lift_height_m": 0.08}}
 PAYLOAD = {"sim": {"payload_kg": 2.0, "payload_offset_m": [0.0, 0.15, 0.06]}}
 """Beyond the paper: the flat trot with 2 kg the controller does not know, on the body's
 left edge (the whole robot's centre of mass 1.4 cm to the left, 10 % more weight).
-Measured (MuJoCo 4.1.0): without feedback phi1 max 8.9 deg, 50 swing contacts, 0.52 m of
-sideways drift over 2.3 m; with bc phi1 max 13.1 deg, 41 contacts, 0.10 m of drift and 13 %
-of the ticks at a joint's peak torque. The regulators, designed for a tilt about a
-diagonal the feedforward keeps the ZMP on, do not correct a constant CoM offset: they
-fight its tilt in every two-leg phase and saturate. (A CoM estimate from the sole forces
-fed back into the plan would; not built.)"""
+Measured (MuJoCo 4.0.1 and 4.1.0 alike), without feedback: with ``control.com_estimation``
+(the default: the centre of mass measured from the joint torques while standing, the
+model's planned off by the difference) phi1 max 1.2 deg, 11 swing contacts, 0.08 m of
+sideways drift over 2.3 m; without it 8.9 deg, 50 contacts, 0.52 m. The attitude
+feedback does not help: bc (with the estimation) 12.6 deg, 38 contacts, 11 % of the ticks
+at a joint's peak torque; the regulators act beyond their 1 deg band and fight the sole-
+supported plant they were not designed on."""
 PAYLOAD_S = 12.0
 
 SETTINGS = {

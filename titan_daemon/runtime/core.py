@@ -56,6 +56,7 @@ import numpy as np
 
 from titan_daemon.config import JOINTS_PER_LEG, LEGS, Config
 from titan_daemon.control.gravity import G
+from titan_daemon.control.mass import CoMEstimator, support_loads
 from titan_daemon.control.plan import Plan, RobotState
 from titan_daemon.control.trot import TrotController, quintic
 from titan_daemon.runtime.payloads import (
@@ -91,6 +92,7 @@ COMMANDED = frozenset(
 
 _DAMPING_STATES = frozenset({State.DISABLED, State.ENABLING, State.DAMPING})
 _WALK_STATES = frozenset({State.STANDING, State.WALKING, State.STOPPING})
+COM_SETTLE_S = 0.3  # the stand settles this long before its loads measure the CoM
 _GAIT_KEYS = ("speed_mps", "duty_factor", "cycle_s")
 
 
@@ -146,6 +148,11 @@ class ControlCore:
         self.roll_rate = self.pitch_rate = 0.0
         self.sensors_stale = True
         self.robot_state: RobotState | None = None
+        # the centre of mass measured in the last stand (control.com_estimation)
+        self.com_bias_m: tuple[float, float] = (0.0, 0.0)
+        self.measured_weight_n: float | None = None
+        self._com: CoMEstimator | None = None
+        self._standing_since: float | None = None
         # commands
         self.targets = damp.copy()
         self._targets_transitions = 0
@@ -225,6 +232,11 @@ class ControlCore:
             self._start_stand_up(t)
         elif target is State.WALKING and source is State.STANDING:
             self._start_walk(t)
+        if target is State.STANDING:
+            self._standing_since = t
+            self._com = CoMEstimator(model_com_xy_m=tuple(self.ctl.stand_offset[:2]))
+        elif source is State.STANDING:
+            self._standing_since = None
         elif target is State.STOPPING:
             if self.ctl.walking:
                 rest = self.ctl.request_stop(t)
@@ -242,7 +254,21 @@ class ControlCore:
             self._posture = None
 
     def _start_walk(self, t: float) -> None:
-        """Entering walking: plan the walk (inline, or by the service off the loop)."""
+        """Entering walking: plan the walk (inline, or by the service off the loop), with
+        the centre of mass measured in this stand when there were enough samples."""
+        if self._com is not None and self._com.weight_n() is not None:
+            self.com_bias_m = self._com.bias_m()
+            self.measured_weight_n = self._com.weight_n()
+            log.info(
+                "centre of mass measured standing: %+.1f %+.1f mm from the model's, weight "
+                "%.1f N (model %.1f N)",
+                1e3 * self.com_bias_m[0],
+                1e3 * self.com_bias_m[1],
+                self.measured_weight_n,
+                self.weight_n,
+            )
+        if self.cfg.control.com_estimation:
+            self.ctl.com_bias_m = self.com_bias_m
         self._walk_token += 1
         self.walk_request = (self._walk_token, dict(self.gait))
         if self.plan_walks_inline:
@@ -434,6 +460,16 @@ class ControlCore:
             attitude_valid=not self.sensors_stale,
         )
         self._estimate()
+        if (
+            self._com is not None
+            and self._standing_since is not None
+            and t >= self._standing_since + COM_SETTLE_S
+            and self.sm.state is State.STANDING
+            and not self.ctl.walking
+        ):
+            self._com.update(
+                self.feet_body, support_loads(self.kin, self.ctl.mass, self.q, self.tau)
+            )
         faults = self._check(sensors, bus_off) if self.sm.state in COMMANDED else []
         for reason in faults:
             if self.sm.fault(t, reason):
