@@ -10,7 +10,8 @@ import numpy as np
 import pytest
 
 from titan_daemon.config import load_config
-from titan_daemon.lockstep.metrics import RESTING_S, RESTING_TILT_DEG, Metrics, polygon_margin
+from titan_daemon.control.support import polygon_margin
+from titan_daemon.lockstep.metrics import RESTING_S, RESTING_TILT_DEG, Metrics
 
 CFG = load_config(None)
 FEET = np.array([[0.25, 0.25, 0.0], [0.25, -0.25, 0.0], [-0.25, 0.25, 0.0], [-0.25, -0.25, 0.0]])

@@ -12,13 +12,11 @@ support soles, finite differences of the planned positions.
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 import pytest
 
 from titan_daemon.config import load_config
-from titan_daemon.control.support import line_distance, support_line
+from titan_daemon.control.support import line_distance, polygon_margin, support_line
 from titan_daemon.control.trot import TrotController
 
 DT = 0.002
@@ -46,20 +44,6 @@ def _walk(beta: float, T: float, window: str = "two_leg", cycles: int = 3):
     return cfg, out
 
 
-def _margin_in_triangle(point, tri) -> float:
-    """Signed distance of point from the nearest edge of the triangle (positive inside)."""
-    a, b, c = tri
-    area = (b[0] - a[0]) * (c[1] - a[1]) - (b[1] - a[1]) * (c[0] - a[0])
-    if area < 0:  # make it counter-clockwise
-        b, c = c, b
-    out = math.inf
-    for p, q in ((a, b), (b, c), (c, a)):
-        e = q - p
-        normal = np.array([-e[1], e[0]]) / math.hypot(*e)
-        out = min(out, float(np.dot(point - p, normal)))
-    return out
-
-
 def _three_leg_margins(plans, beta, T):
     """(time into the three-leg phase, ZMP margin) of every three-leg sample."""
     rows, prev, since = [], None, 0.0
@@ -68,7 +52,7 @@ def _three_leg_margins(plans, beta, T):
             if p.support != prev:
                 since = p.t
             tri = p.feet_m[[k for k in range(4) if p.support[k]], :2]
-            rows.append((p.t - since, _margin_in_triangle(p.zmp_m, tri)))
+            rows.append((p.t - since, polygon_margin(p.zmp_m, tri)))
         prev = p.support
     return rows
 

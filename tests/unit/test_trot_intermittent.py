@@ -11,13 +11,12 @@ the planned positions, and V T per cycle.
 from __future__ import annotations
 
 import itertools
-import math
 
 import numpy as np
 import pytest
 
 from titan_daemon.config import LEGS, load_config
-from titan_daemon.control.support import line_distance, support_line
+from titan_daemon.control.support import line_distance, polygon_margin, support_line
 from titan_daemon.control.trot import TrotController
 
 DT = 0.002
@@ -133,29 +132,14 @@ def test_zmp_is_on_the_line_between_the_two_support_soles(walk):
     assert n > 500
 
 
-def _margin_in_hull(point, feet_xy):
-    """Signed distance of point from the nearest edge of the convex polygon of the feet
-    (positive inside)."""
-    c = feet_xy.mean(axis=0)
-    order = np.argsort(np.arctan2(feet_xy[:, 1] - c[1], feet_xy[:, 0] - c[0]))
-    poly = feet_xy[order]
-    out = math.inf
-    for k in range(len(poly)):
-        a, b = poly[k], poly[(k + 1) % len(poly)]
-        e = b - a
-        normal = np.array([-e[1], e[0]]) / np.hypot(*e)  # inward for counter-clockwise
-        out = min(out, float(np.dot(point - a, normal)))
-    return out
-
-
 def test_com_and_zmp_stay_inside_the_four_soles_in_four_leg_support(walk):
     _, _, _, plans, _ = walk
     four = [p for p in plans if p.mode == "walk" and sum(p.support) == 4]
     assert len(four) > 100
     for p in four:
         feet = p.feet_m[:, :2]
-        assert _margin_in_hull(p.com_m[:2], feet) > 0.05
-        assert _margin_in_hull(p.zmp_m, feet) > 0.03
+        assert polygon_margin(p.com_m[:2], feet) > 0.05
+        assert polygon_margin(p.zmp_m, feet) > 0.03
 
 
 def test_distance_per_cycle_is_speed_times_cycle(planner):

@@ -37,6 +37,7 @@ __all__ = [
     "line_distance",
     "phi1_of_axis",
     "phi1_rate",
+    "polygon_margin",
     "support_line",
     "tilt_about_diagonal",
 ]
@@ -107,3 +108,22 @@ def phi1_rate(roll_rate_radps: float, pitch_rate_radps: float, theta_rad: float)
     """phi1's rate [rad/s] from the gyro rates: their projection on the diagonal
     direction e = (-sin theta, cos theta)."""
     return -math.sin(theta_rad) * roll_rate_radps + math.cos(theta_rad) * pitch_rate_radps
+
+
+def polygon_margin(point_xy: Sequence[float], vertices_xy: Sequence[Sequence[float]]) -> float:
+    """Signed distance (m) of a point from the nearest edge of the convex polygon of the
+    vertices (k >= 3 soles, xy, in any order), positive inside: the stability margin of a
+    centre of pressure or a ZMP in three- or four-leg support."""
+    v = np.asarray(vertices_xy, dtype=float)
+    p = np.asarray(point_xy, dtype=float)
+    c = v.mean(axis=0)
+    poly = v[np.argsort(np.arctan2(v[:, 1] - c[1], v[:, 0] - c[0]))]  # counter-clockwise
+    out = math.inf
+    for k in range(len(poly)):
+        a, b = poly[k], poly[(k + 1) % len(poly)]
+        e = b - a
+        n = math.hypot(*e)
+        if n < 1e-12:
+            continue
+        out = min(out, float((-e[1] * (p[0] - a[0]) + e[0] * (p[1] - a[1])) / n))
+    return out

@@ -54,7 +54,12 @@ import numpy as np
 
 from titan_daemon.config import LEGS
 from titan_daemon.control.gravity import G
-from titan_daemon.control.support import line_distance, phi1_of_axis, support_line
+from titan_daemon.control.support import (
+    line_distance,
+    phi1_of_axis,
+    polygon_margin,
+    support_line,
+)
 
 __all__ = [
     "RESTING_S",
@@ -63,7 +68,6 @@ __all__ = [
     "ZMP_SMOOTH_S",
     "Metrics",
     "phi1_of_truth",
-    "polygon_margin",
     "savgol_second_derivative",
 ]
 
@@ -327,21 +331,3 @@ class Metrics:
                 self.energy_j / (self.mass_kg * G * dist) if dist > 1e-6 else None
             ),
         }
-
-
-def polygon_margin(point: np.ndarray, vertices: np.ndarray) -> float:
-    """Signed distance (m) of ``point`` from the nearest edge of the convex hull of
-    ``vertices`` (k >= 3, xy; the soles of a stance are convex in order), positive inside."""
-    c = vertices.mean(axis=0)
-    order = np.argsort(np.arctan2(vertices[:, 1] - c[1], vertices[:, 0] - c[0]))
-    poly = vertices[order]
-    out = math.inf
-    for k in range(len(poly)):
-        a, b = poly[k], poly[(k + 1) % len(poly)]
-        e = b - a
-        n = math.hypot(*e)
-        if n < 1e-12:
-            continue
-        normal = np.array([-e[1], e[0]]) / n  # inward for a counter-clockwise polygon
-        out = min(out, float(np.dot(point - a, normal)))
-    return out
