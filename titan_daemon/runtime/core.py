@@ -232,11 +232,6 @@ class ControlCore:
             self._start_stand_up(t)
         elif target is State.WALKING and source is State.STANDING:
             self._start_walk(t)
-        if target is State.STANDING:
-            self._standing_since = t
-            self._com = CoMEstimator(model_com_xy_m=tuple(self.ctl.stand_offset[:2]))
-        elif source is State.STANDING:
-            self._standing_since = None
         elif target is State.STOPPING:
             if self.ctl.walking:
                 rest = self.ctl.request_stop(t)
@@ -252,6 +247,12 @@ class ControlCore:
         elif target is State.DAMPING:
             self.need_enable = False
             self._posture = None
+        # a new stand measures the centre of mass afresh (control.com_estimation)
+        if target is State.STANDING:
+            self._standing_since = t
+            self._com = CoMEstimator(model_com_xy_m=tuple(self.ctl.stand_offset[:2]))
+        elif source is State.STANDING:
+            self._standing_since = None
 
     def _start_walk(self, t: float) -> None:
         """Entering walking: plan the walk (inline, or by the service off the loop), with
