@@ -10,21 +10,13 @@ import pytest
 
 from titan_daemon.config import load_config
 from titan_daemon.runtime.core import ControlCore
-from titan_daemon.runtime.planning import check_gait
+from titan_daemon.runtime.planning import check_gait, gait_params
 
 GENERALIZED = {"speed_mps": 0.07, "duty_factor": 0.65, "cycle_s": 3.0, "feedback": "none"}
 
 
 def _params(cfg, **kw):
-    g = cfg.gait
-    out = {
-        "speed_mps": g.speed_mps,
-        "duty_factor": g.duty_factor,
-        "cycle_s": g.cycle_s,
-        "feedback": "none",
-    }
-    out.update(kw)
-    return out
+    return {**gait_params(cfg), **kw}
 
 
 def test_the_default_trot_and_the_two_leg_window_generalized_trot_are_feasible():

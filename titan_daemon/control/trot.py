@@ -267,9 +267,10 @@ class _Walk:
     td_offset: tuple[float, ...] = ()  # per leg: touch-down time in a cycle, s
     mid_swing: tuple[float, ...] = ()  # per leg: middle of its swing in a cycle, s
     diagonal: tuple | None = None  # ((cycle, half), (theta, d, pair)) of the current half
-    # Intermittent trot: the sway covers the first sway_s of each half cycle (the two-leg
-    # support), then the four-leg shift: per axis the quintic coefficients (c0..c5) in the
-    # time since sway_s, in the same phase frame as the sway. None: the sway fills the half.
+    # Intermittent and two-leg-window generalized trot: the sway covers the first sway_s of
+    # each half cycle (of the CoM's phase clock: the two-leg support), then the shift to the
+    # next diagonal: per axis the quintic coefficients (c0..c5) in the time since sway_s, in
+    # the same phase frame as the sway. None: the sway fills the half.
     sway_s: float = 0.0
     shift: tuple | None = None
     # Generalized trot: the two-leg window of a half cycle begins (beta - 0.5) T after its
@@ -373,8 +374,10 @@ class TrotController:
         c0 = d / math.cos(theta)  # where the diagonal crosses the body axis (y = 0)
         L = V * T
         H = self.height_m + float(self.stand_offset[2])  # the centre of mass's height
-        # The sway covers the two-leg support of each half cycle: all of it in the
-        # generalized trot, (1 - beta) T in the intermittent trot (module doc).
+        # The sway covers the two-leg support of each half cycle: (1 - beta) T in the
+        # intermittent trot, the (1.5 - 2 beta) T window in the generalized trot (all of
+        # the half cycle with sway_window = half); a shift between the diagonals fills the
+        # rest (module doc).
         intermittent = g.pattern == "intermittent" and beta > 0.5
         window = g.pattern == "generalized" and beta > 0.5 and g.sway_window == "two_leg"
         if intermittent:
@@ -385,12 +388,12 @@ class TrotController:
             sway_s = max((1.5 - 2.0 * beta) * T, _MIN_WINDOW * T)
         else:
             sway_s = T / 2.0
-        intermittent = intermittent or window  # both: sway, then a shift between diagonals
+        shifted = intermittent or window  # the sway, then a shift between the diagonals
         traj = None
         coef = None
         if kind != "none" and V > 0:
             traj = OPTIMA[kind](T=2.0 * sway_s, H=H, L=V * 2.0 * sway_s, theta=theta, g=G)
-            stroke = L / 2.0 if intermittent else traj.stroke
+            stroke = L / 2.0 if shifted else traj.stroke
             cf = traj.coefficients
             coef = (
                 tuple(
@@ -405,9 +408,10 @@ class TrotController:
         w.com_bias = (float(self.com_bias_m[0]), float(self.com_bias_m[1]))
         w.sway_s = sway_s
         w.sway_delay = (T / 2.0 - sway_s) / 2.0 if window else 0.0
-        if intermittent and coef is not None:
-            # Four-leg shift: from the sway's end on this phase's diagonal to the next
-            # phase's start (phase 0's start mirrored in y, one stroke ahead).
+        if shifted and coef is not None:
+            # The shift (four- or three-leg support): from the sway's end on this phase's
+            # diagonal to the next phase's start (phase 0's start mirrored in y, one stroke
+            # ahead).
             pe, ve, ae = self._sway_at(coef, sway_s)
             p0, v0, a0 = self._sway_at(coef, 0.0)
             mirror = (1.0, -1.0, 1.0)
@@ -469,7 +473,7 @@ class TrotController:
             tp = 0.0
         elif tp > half:
             tp = half
-        if w.shift is not None and tp > w.sway_s:  # intermittent: the four-leg shift
+        if w.shift is not None and tp > w.sway_s:  # the shift between the diagonals
             u = tp - w.sway_s
             p, v, a = [], [], []
             for c0, c1, c2, c3, c4, c5 in w.shift:

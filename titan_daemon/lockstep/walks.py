@@ -23,7 +23,7 @@ from titan_daemon.config import Config
 from titan_daemon.lockstep.metrics import Metrics
 from titan_daemon.lockstep.rig import LockstepRig
 from titan_daemon.lockstep.sequencer import LockstepDaemon
-from titan_daemon.runtime.planning import check_gait
+from titan_daemon.runtime.planning import gait_params, gait_verdict
 from titan_daemon.runtime.statemachine import State
 
 __all__ = [
@@ -76,23 +76,12 @@ async def run_walk(
 ) -> dict[str, Any]:
     """Enable, stand up, (walk for walk_s and stop,) hold (module doc); the JSON result.
     Raises :class:`GaitRefused` before anything runs when the gait cannot be walked (the
-    daemon's own plan-time check, :func:`titan_daemon.runtime.planning.check_gait`)."""
+    daemon's own plan-time check, :func:`titan_daemon.runtime.planning.gait_verdict`)."""
+    torque_check = None  # with gait.torque_check = report: the excess the walk runs with
     if walk_s is not None:
-        g = cfg.gait
-        params = {
-            "speed_mps": g.speed_mps,
-            "duty_factor": g.duty_factor,
-            "cycle_s": g.cycle_s,
-            "feedback": cfg.control.feedback,
-        }
-        why = check_gait(cfg, params)
+        why, torque_check = gait_verdict(cfg, gait_params(cfg))
         if why is not None:
             raise GaitRefused(f"{name}: {why}")
-        # with gait.torque_check = report: the excess the walk is run with
-        report = cfg.gait.torque_check == "report"
-        torque_check = check_gait(cfg, params, torque=True) if report else None
-    else:
-        torque_check = None
     t_wall = time.perf_counter()
     metrics = Metrics.for_config(cfg)
     stand_up_s = cfg.control.stand_up_s

@@ -69,7 +69,7 @@ from titan_daemon.runtime.payloads import (
     rotation_rpy,
     telemetry_head,
 )
-from titan_daemon.runtime.planning import check_gait, plan_walk
+from titan_daemon.runtime.planning import check_gait, gait_params, plan_walk
 from titan_daemon.runtime.statemachine import ACTIVE, State, StateMachine
 
 __all__ = [
@@ -121,15 +121,9 @@ class ControlCore:
         self.tilt_limit_rad = math.radians(c.tilt_limit_deg)
         self.max_missed = c.max_missed_replies
         self.weight_n = cfg.robot.total_mass_kg * G
-        g = cfg.gait
-        self.gait: dict[str, Any] = {
-            "speed_mps": g.speed_mps,
-            "duty_factor": g.duty_factor,
-            "cycle_s": g.cycle_s,
-            "feedback": c.feedback,
-        }
+        self.gait: dict[str, Any] = gait_params(cfg)
         self.walk_gait: dict[str, Any] = dict(self.gait)  # parameters of the current walk
-        self.sway = g.sway
+        self.sway = cfg.gait.sway
         damp = np.zeros((self.n, 5))
         damp[:, 3] = c.damping_kd
         self.damping = damp

@@ -29,19 +29,38 @@ def plan_walk(
     return ctl, params, start
 
 
-def check_gait(
-    cfg: Config, params: dict[str, Any], samples: int = 200, *, torque: bool | None = None
-) -> str | None:
-    """Why ``params`` cannot be walked, or None: a walk is planned on a scratch controller;
-    its feedforward over the pre-sway and the first two cycles must be reachable within the
-    joint limits, and over the two cycles within the actuators' torque (peak:
-    ``gait.max_torque_fraction`` of ``actuator.peak_torque_nm``; rms over the second
-    cycle: ``actuator.continuous_torque_nm``). The pre-sway is not held to the torque
-    limits: it is the controller's start, not the gait, and at the default trot it briefly
-    needs about 5 % more than the peak torque (the scenarios report the saturation it
-    causes). The worst joint is named. ``torque``: check the torque (default: unless
-    ``gait.torque_check`` is ``report``). Pure and slow (~40 ms; the first feedback design
-    ~1.5 s): run it off the loop."""
+def gait_params(cfg: Config) -> dict[str, Any]:
+    """The gait parameters of the config, as ``gait`` commands and :func:`plan_walk`
+    take them."""
+    g = cfg.gait
+    return {
+        "speed_mps": g.speed_mps,
+        "duty_factor": g.duty_factor,
+        "cycle_s": g.cycle_s,
+        "feedback": cfg.control.feedback,
+    }
+
+
+def check_gait(cfg: Config, params: dict[str, Any], samples: int = 200) -> str | None:
+    """Why ``params`` cannot be walked, or None (:func:`gait_verdict`'s refusal)."""
+    return gait_verdict(cfg, params, samples)[0]
+
+
+def gait_verdict(
+    cfg: Config, params: dict[str, Any], samples: int = 200
+) -> tuple[str | None, str | None]:
+    """(why ``params`` cannot be walked or None, why the actuators cannot carry it or None).
+
+    A walk is planned on a scratch controller; its feedforward over the pre-sway and the
+    first two cycles must be reachable within the joint limits, and over the two cycles
+    within the actuators' torque (peak: ``gait.max_torque_fraction`` of
+    ``actuator.peak_torque_nm``; rms over the second cycle:
+    ``actuator.continuous_torque_nm``), naming the worst joint. A torque excess refuses the
+    walk unless ``gait.torque_check`` is ``report``; it is the second element either way.
+    The pre-sway is not held to the torque limits: it is the controller's start, not the
+    gait, and at the default trot it briefly needs about 5 % more than the peak torque (the
+    scenarios report the saturation it causes). Pure and slow (~40 ms; the first feedback
+    design ~1.5 s): run it off the loop."""
     try:
         ctl, _, start = plan_walk(TrotController(cfg), dict(params), 0.0)
         T = params["cycle_s"]
@@ -51,19 +70,25 @@ def check_gait(
             t = horizon * (k + 0.5) / samples
             targets, _, faults = ctl.step(None, t)
             if faults:
-                return f"gait {params} cannot be walked: {faults[0]}"
+                return f"gait {params} cannot be walked: {faults[0]}", None
             taus.append(targets.tau_ff_nm)
             times.append(t)
     except (ValueError, ArithmeticError) as e:
-        return f"gait {params} cannot be walked: {e}"
-    if torque is None:
-        torque = cfg.gait.torque_check == "refuse"
-    if not torque:
-        return None
-    tau = np.abs(np.asarray(taus))  # (samples, 4, 3)
-    times_a = np.asarray(times)
-    walk = tau[times_a >= start]
-    rms = np.sqrt(np.mean(tau[times_a >= start + T] ** 2, axis=0))
+        return f"gait {params} cannot be walked: {e}", None
+    excess = _torque_excess(cfg, np.abs(np.asarray(taus)), np.asarray(times), start, T)
+    if excess is None:
+        return None, None
+    excess = f"gait {params} cannot be walked: {excess}"
+    return (excess if cfg.gait.torque_check == "refuse" else None), excess
+
+
+def _torque_excess(
+    cfg: Config, tau: np.ndarray, times: np.ndarray, start: float, T: float
+) -> str | None:
+    """The worst joint's torque beyond its actuator, from |feedforward| samples
+    ``tau`` (samples, 4, 3) at ``times``; None when every joint is within."""
+    walk = tau[times >= start]
+    rms = np.sqrt(np.mean(tau[times >= start + T] ** 2, axis=0))
     frac = cfg.gait.max_torque_fraction
     worst: tuple[float, str] | None = None
     for j in cfg.joints:
@@ -87,6 +112,4 @@ def check_gait(
         ):
             if ratio > 1.0 and (worst is None or ratio > worst[0]):
                 worst = (ratio, why)
-    if worst is not None:
-        return f"gait {params} cannot be walked: {worst[1]}"
-    return None
+    return None if worst is None else worst[1]
