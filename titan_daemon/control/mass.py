@@ -7,13 +7,12 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Any
 
 import numpy as np
 
 from titan_daemon.config import RobotConfig
 from titan_daemon.control.gravity import G
-from titan_daemon.control.kinematics import SIDE_X, SIDE_Y
+from titan_daemon.control.kinematics import SIDE_X, SIDE_Y, LegKinematics
 
 
 class MassModel:
@@ -179,7 +178,9 @@ def _det3(m) -> float:
     )
 
 
-def support_loads(kin: Any, mass: MassModel, q_rad: np.ndarray, tau_nm: np.ndarray) -> np.ndarray:
+def support_loads(
+    kin: LegKinematics, mass: MassModel, q_rad: np.ndarray, tau_nm: np.ndarray
+) -> np.ndarray:
     """(4,) vertical load (N) each sole carries, from the measured joint torques: the sole's
     force on the ground f solves J^T f = tau - (the leg links' own weight), statics; the
     load is -f_z (body frame, ~ the world's while the body is level)."""
