@@ -197,6 +197,46 @@ class GaitConfig:
         "generalized trot (duty factor 0.5..0.75) or intermittent trot",
         choices=("generalized", "intermittent"),
     )
+    # Velocity commands while walking (cmd velocity, runtime/core.py): the limits a
+    # command may ask for, and how fast the walk follows it at its cycle boundaries.
+    max_speed_mps: float = key(
+        0.3,
+        "largest forward speed a velocity command may ask (vx_mps in [0, this]; backwards "
+        "walking is not built)",
+        min=0.0,
+        max=1.0,
+    )
+    max_yaw_rate_radps: float = key(
+        0.3,
+        "largest yaw rate a velocity command may ask (wz_radps in [-this, this], positive "
+        "turns left)",
+        min=0.0,
+        max=2.0,
+    )
+    max_accel_mps2: float = key(
+        0.1,
+        "speed changes while walking: at each cycle boundary the walk's speed moves toward "
+        "the commanded one by at most this times the cycle, blended over the next cycle",
+        min=0.001,
+        max=2.0,
+    )
+    max_yaw_accel_radps2: float = key(
+        0.3,
+        "yaw-rate changes while walking: at most this times the cycle per cycle boundary",
+        min=0.001,
+        max=5.0,
+    )
+    heading_gain_per_s: float = key(
+        0.5,
+        "heading correction while walking: the planned yaw rate adds this times the "
+        "difference between the commanded heading (the integral of the commanded yaw rate) "
+        "and the measured yaw, so that a straight walk stays straight; 0 disables it",
+        min=0.0,
+        max=5.0,
+    )
+    max_heading_correction_radps: float = key(
+        0.1, "bound of the heading correction's yaw rate", min=0.0, max=1.0
+    )
     # Swing-leg recovery path (control/swing.py) and the speed law of the duty factor
     # (control/gait.py duty_factor_for_speed).
     liftoff_fraction: float = key(
@@ -501,6 +541,13 @@ class ControlConfig:
         5, "a joint missing this many consecutive replies is a fault", min=1, max=1000
     )
     tilt_limit_deg: float = key(30.0, "|roll| or |pitch| beyond this is a fault", min=1, max=90)
+    velocity_timeout_s: float = key(
+        1.0,
+        "dead-man of velocity commands: a walk driven by cmd velocity stops at four-leg "
+        "support when no velocity command came for this long; 0 disables it",
+        min=0.0,
+        max=60.0,
+    )
     com_estimation: bool = key(
         True,
         "measure the centre of mass from the joint torques while standing (the soles' loads "
