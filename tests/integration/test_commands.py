@@ -128,6 +128,111 @@ def test_a_gait_value_is_accepted_exactly_when_the_config_loader_accepts_it(name
     assert isinstance(parse("gait", {name: x}), Command) == config_ok
 
 
+# --------------------------------------------------------------------------- velocity
+
+# a loaded config whose velocity limits differ from the defaults (0.3 m/s, 0.3 rad/s)
+VCFG = load_config(None, ["gait.max_speed_mps=0.25", "gait.max_yaw_rate_radps=0.5"])
+VLIMITS = CommandLimits.from_config(VCFG)
+
+
+def vparse(body):
+    payload = body if isinstance(body, (bytes, str)) or body is None else json.dumps(body)
+    return parse_command("velocity", payload, VLIMITS)
+
+
+@pytest.mark.parametrize(
+    ("body", "args"),
+    [
+        ({"vx_mps": 0.2}, {"vx_mps": 0.2}),
+        ({"wz_radps": -0.5}, {"wz_radps": -0.5}),
+        ({"vy_mps": 0}, {"vy_mps": 0.0}),
+        ({"vx_mps": 0, "wz_radps": 0}, {"vx_mps": 0.0, "wz_radps": 0.0}),
+        (
+            {"vx_mps": 0.25, "vy_mps": 0.0, "wz_radps": 0.5},
+            {"vx_mps": 0.25, "vy_mps": 0.0, "wz_radps": 0.5},
+        ),
+        (b'{"vx_mps": 1e-1}', {"vx_mps": 0.1}),
+    ],
+)
+def test_velocity_carries_only_the_keys_given_as_floats(body, args):
+    cmd = vparse(body)
+    assert cmd == Command("velocity", args)
+    assert all(type(v) is float for v in cmd.args.values())
+
+
+@pytest.mark.parametrize(
+    ("body", "why"),
+    [
+        (None, "velocity needs a JSON object payload"),
+        (b"", "velocity needs a JSON object payload"),
+        ({}, "velocity needs at least one of vx_mps, vy_mps, wz_radps"),
+        ([0.1], "velocity payload must be a JSON object"),
+        (b"{vx_mps: 0.1}", "bad JSON"),
+        (b'{"vx_mps": NaN}', "bad JSON"),
+        (b'{"wz_radps": -Infinity}', "bad JSON"),
+        (b'{"vx_mps": 0.1, "vx_mps": 0.2}', "duplicate key"),
+        (b"\xff", "not UTF-8"),
+        (b'{"vx_mps": 0.1, "pad": "' + b"x" * 5000 + b'"}', "exceeds"),
+        ({"vx": 0.1}, "velocity does not take ['vx']; keys: vx_mps, vy_mps, wz_radps"),
+        ({"vx_mps": 0.1, "speed_mps": 0.1}, "does not take ['speed_mps']"),
+        ({"vx_mps": "0.1"}, 'vx_mps must be a number in [0, 0.25] (got "0.1")'),
+        ({"vx_mps": True}, "vx_mps must be a number"),
+        ({"wz_radps": None}, "wz_radps must be a number in [-0.5, 0.5] (got null)"),
+        ({"wz_radps": [0.1]}, "wz_radps must be a number"),
+        (b'{"vx_mps": 1e400}', "vx_mps must be a number"),  # parses as inf
+        (b'{"vx_mps": 1' + b"0" * 400 + b"}", "vx_mps must be a number"),  # no float
+        ({"vx_mps": 0.26}, "vx_mps = 0.26 is out of the limits [0, 0.25]"),
+        ({"vx_mps": -0.01}, "vx_mps = -0.01 is out of the limits [0, 0.25]"),
+        ({"wz_radps": 0.51}, "wz_radps = 0.51 is out of the limits [-0.5, 0.5]"),
+        ({"wz_radps": -0.6}, "wz_radps = -0.6 is out of the limits [-0.5, 0.5]"),
+        (
+            {"vy_mps": 0.05},
+            "vy_mps = 0.05 is out of the limits [0, 0] (lateral stepping is not built",
+        ),
+        ({"vy_mps": -0.05}, "mirror-image support diagonals"),
+        ({"vx_mps": 0.1, "wz_radps": 0.9}, "wz_radps = 0.9"),  # refused whole
+    ],
+)
+def test_bad_velocity_commands_are_refused_with_the_reason(body, why):
+    result = vparse(body)
+    assert isinstance(result, CommandRefused), result
+    assert why in result.error
+
+
+def test_gait_numbers_too_large_for_a_float_are_refused_not_raised():
+    assert "must be a number" in parse("gait", b'{"cycle_s": 1' + b"0" * 400 + b"}").error
+
+
+def test_velocity_limits_are_the_loaded_configs_values_not_the_defaults():
+    assert (VLIMITS.vx_mps.lo, VLIMITS.vx_mps.hi) == (0.0, 0.25)
+    assert (VLIMITS.wz_radps.lo, VLIMITS.wz_radps.hi) == (-0.5, 0.5)
+    assert (VLIMITS.vy_mps.lo, VLIMITS.vy_mps.hi) == (0.0, 0.0)
+    # the default config's limits accept what this one refuses, and the reverse
+    assert isinstance(parse("velocity", {"vx_mps": 0.28}), Command)
+    assert isinstance(vparse({"vx_mps": 0.28}), CommandRefused)
+    assert isinstance(parse("velocity", {"wz_radps": 0.4}), CommandRefused)
+    assert isinstance(vparse({"wz_radps": 0.4}), Command)
+    # the gait ranges stay those of the key metadata
+    assert (VLIMITS.speed_mps, VLIMITS.cycle_s) == (LIMITS.speed_mps, LIMITS.cycle_s)
+
+
+def test_a_zero_yaw_limit_allows_only_zero():
+    limits = CommandLimits.from_config(load_config(None, ["gait.max_yaw_rate_radps=0"]))
+    refused = parse_command("velocity", b'{"wz_radps": 0.01}', limits)
+    assert refused.error == "wz_radps = 0.01 is out of the limits [0, 0]"
+    assert parse_command("velocity", b'{"wz_radps": 0}', limits).ok
+
+
+def test_the_servers_limits_come_from_its_config():
+    h = Recorder()
+    srv = TelemetryServer.from_config(VCFG, handler=h)
+    assert srv.limits == VLIMITS
+    assert srv.handle_query("velocity", b'{"wz_radps": 0.45}')["ok"] is True
+    refused = srv.handle_query("velocity", b'{"vx_mps": 0.3}')
+    assert refused["ok"] is False and "[0, 0.25]" in refused["error"]
+    assert h.calls == [("velocity", {"wz_radps": 0.45})]
+
+
 # --------------------------------------------------------------------------- rate limit
 
 

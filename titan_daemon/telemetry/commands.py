@@ -13,13 +13,18 @@ from collections.abc import Awaitable, Callable, Mapping
 from dataclasses import dataclass
 from typing import Any, Protocol
 
-from titan_daemon.config import GaitConfig
+from titan_daemon.config import Config, GaitConfig
 
-COMMAND_VERBS = ("mode", "estop", "gait")
+COMMAND_VERBS = ("mode", "estop", "gait", "velocity")
 MODES = ("stand", "walk", "stop", "sit", "disable", "reset")
 FEEDBACK_METHODS = ("none", "a", "b", "c", "d", "bc")
 """Attitude feedback of the paper (Sec. 3): none, one of the methods a-d, or b + c."""
 GAIT_NUMBERS = ("speed_mps", "duty_factor", "cycle_s")
+VELOCITY_KEYS = ("vx_mps", "vy_mps", "wz_radps")
+"""Forward speed, lateral speed, yaw rate (positive turns left) of a ``velocity`` command."""
+_LATERAL_NOT_BUILT = (
+    "lateral stepping is not built: the sway of this gait assumes mirror-image support diagonals"
+)
 MAX_COMMAND_BYTES = 4096
 
 # --------------------------------------------------------------------------- commands
@@ -47,19 +52,34 @@ class Range:
         return f"{lb}{lo}, {hi}{ub}"
 
 
+def _velocity_ranges(gait: GaitConfig) -> dict[str, Range]:
+    w = gait.max_yaw_rate_radps
+    return {
+        "vx_mps": Range(0.0, gait.max_speed_mps),  # backwards walking is not built
+        "vy_mps": Range(0.0, 0.0),  # lateral stepping is not built
+        "wz_radps": Range(-w if w else 0.0, w),  # no "-0" in the refusal
+    }
+
+
 @dataclass(frozen=True)
 class CommandLimits:
-    """What a ``gait`` command may ask for. The ranges are those of the gait config keys
-    (:class:`GaitConfig` field metadata): one source of truth."""
+    """What a ``gait`` or ``velocity`` command may ask for. The gait ranges are those of
+    the gait config keys (:class:`GaitConfig` field metadata: what a walk may be planned
+    with); the velocity ranges are values of the loaded config (gait.max_speed_mps,
+    gait.max_yaw_rate_radps: what the operator of this robot allows). Build it with
+    :meth:`from_config`; :meth:`from_gait_config` takes the config's default values."""
 
     speed_mps: Range
     duty_factor: Range
     cycle_s: Range
+    vx_mps: Range
+    vy_mps: Range
+    wz_radps: Range
     feedback: tuple[str, ...] = FEEDBACK_METHODS
 
     @classmethod
-    def from_gait_config(cls) -> CommandLimits:
-        ranges = {}
+    def from_gait_config(cls, gait: GaitConfig | None = None) -> CommandLimits:
+        ranges = _velocity_ranges(gait or GaitConfig())
         for f in dataclasses.fields(GaitConfig):
             if f.name in GAIT_NUMBERS:
                 m = f.metadata
@@ -68,12 +88,18 @@ class CommandLimits:
                 )
         return cls(**ranges)
 
+    @classmethod
+    def from_config(cls, cfg: Config) -> CommandLimits:
+        """The limits of the daemon running ``cfg`` (velocity ranges from its values)."""
+        return cls.from_gait_config(cfg.gait)
+
 
 @dataclass(frozen=True)
 class Command:
     """A validated command: ``verb`` and its normalised arguments (``mode``:
     ``{"mode": str}``; ``gait``: a non-empty subset of speed_mps, duty_factor, cycle_s
-    (floats) and feedback (str); ``estop``: ``{}``)."""
+    (floats) and feedback (str); ``velocity``: a non-empty subset of vx_mps, vy_mps,
+    wz_radps (floats), only the keys given; ``estop``: ``{}``)."""
 
     verb: str
     args: Mapping[str, Any]
@@ -108,6 +134,32 @@ def _is_number(x: Any) -> bool:
     return isinstance(x, (int, float)) and not isinstance(x, bool)
 
 
+def _is_finite(x: Any) -> bool:
+    try:
+        return _is_number(x) and math.isfinite(x)
+    except OverflowError:  # a JSON integer of hundreds of digits
+        return False
+
+
+def _numbers(
+    body: Mapping[str, Any], names: tuple[str, ...], limits: CommandLimits
+) -> dict[str, float] | CommandRefused:
+    """The keys of ``names`` that ``body`` has, as floats within their ranges."""
+    out: dict[str, float] = {}
+    for name in names:
+        if name not in body:
+            continue
+        x = body[name]
+        rng: Range = getattr(limits, name)
+        if not _is_finite(x):
+            return CommandRefused(f"{name} must be a number in {rng} (got {json.dumps(x)})")
+        if x not in rng:
+            why = f" ({_LATERAL_NOT_BUILT})" if name == "vy_mps" else ""
+            return CommandRefused(f"{name} = {x:g} is out of the limits {rng}{why}")
+        out[name] = float(x)
+    return out
+
+
 def parse_command(
     verb: str, payload: bytes | str | None, limits: CommandLimits
 ) -> Command | CommandRefused:
@@ -118,11 +170,11 @@ def parse_command(
         return CommandRefused(f"unknown verb {verb!r}; verbs: {', '.join(COMMAND_VERBS)}")
     if verb == "estop":  # any payload: an e-stop must never be refused for its form
         return Command("estop", {})
-    example = (
-        '{"mode": "walk"}'
-        if verb == "mode"
-        else '{"speed_mps": 0.1, "duty_factor": 0.5, "cycle_s": 1.0, "feedback": "bc"}'
-    )
+    example = {
+        "mode": '{"mode": "walk"}',
+        "gait": '{"speed_mps": 0.1, "duty_factor": 0.5, "cycle_s": 1.0, "feedback": "bc"}',
+        "velocity": '{"vx_mps": 0.1, "wz_radps": 0.0}',
+    }[verb]
     if not payload:
         return CommandRefused(f"{verb} needs a JSON object payload, e.g. {example}")
     if len(payload) > MAX_COMMAND_BYTES:
@@ -148,24 +200,18 @@ def parse_command(
         if mode not in MODES:
             return CommandRefused(f"unknown mode {mode!r}; modes: {', '.join(MODES)}")
         return Command("mode", {"mode": mode})
-    # gait
-    allowed = (*GAIT_NUMBERS, "feedback")
+    allowed = VELOCITY_KEYS if verb == "velocity" else (*GAIT_NUMBERS, "feedback")
     extra = sorted(set(body) - set(allowed))
     if extra:
-        return CommandRefused(f"gait does not take {extra}; keys: {', '.join(allowed)}")
+        return CommandRefused(f"{verb} does not take {extra}; keys: {', '.join(allowed)}")
     if not body:
-        return CommandRefused(f"gait needs at least one of {', '.join(allowed)}")
-    args: dict[str, Any] = {}
-    for name in GAIT_NUMBERS:
-        if name not in body:
-            continue
-        x = body[name]
-        rng: Range = getattr(limits, name)
-        if not _is_number(x) or not math.isfinite(x):
-            return CommandRefused(f"{name} must be a number in {rng} (got {json.dumps(x)})")
-        if x not in rng:
-            return CommandRefused(f"{name} = {x:g} is out of the limits {rng}")
-        args[name] = float(x)
+        return CommandRefused(f"{verb} needs at least one of {', '.join(allowed)}")
+    numbers = _numbers(body, VELOCITY_KEYS if verb == "velocity" else GAIT_NUMBERS, limits)
+    if isinstance(numbers, CommandRefused):
+        return numbers
+    if verb == "velocity":
+        return Command("velocity", numbers)
+    args: dict[str, Any] = dict(numbers)
     if "feedback" in body:
         fb = body["feedback"]
         if not isinstance(fb, str) or fb not in limits.feedback:

@@ -10,13 +10,13 @@ Per robot id ``<id>`` (``robot.id``):
     queryable: the last snapshot given to :meth:`TelemetryServer.set_status` (state, reason
     of the last transition, uptime, loop timing, faults) plus the server's own counters.
 ``titan/<id>/cmd/<verb>``
-    queryables ``mode``, ``estop``, ``gait``: request/response. Every command gets exactly
-    one reply: ``{"ok": true, ...}`` (a normal reply) or ``{"ok": false, "error": "<why>"}``
-    (a Zenoh *error* reply, ``Reply.err``). Unknown verbs, bad JSON, wrong types, values
-    out of the limits and an exceeded rate limit are refused here, in :func:`parse_command`
-    and the token bucket, before the service sees the command; the service's
-    :class:`CommandHandler` refuses what its state does not allow. Nothing is half-applied:
-    a refused command changes nothing. ``estop`` is never rate-limited.
+    queryables ``mode``, ``estop``, ``gait``, ``velocity``: request/response. Every command
+    gets exactly one reply: ``{"ok": true, ...}`` (a normal reply) or ``{"ok": false,
+    "error": "<why>"}`` (a Zenoh *error* reply, ``Reply.err``). Unknown verbs, bad JSON,
+    wrong types, values out of the limits and an exceeded rate limit are refused here, in
+    :func:`parse_command` and the token bucket, before the service sees the command; the
+    service's :class:`CommandHandler` refuses what its state does not allow. Nothing is
+    half-applied: a refused command changes nothing. ``estop`` is never rate-limited.
 ``titan/<id>/alive``
     liveliness token, alive while the server is open.
 
@@ -141,6 +141,9 @@ class TelemetryServer:
 
     @classmethod
     def from_config(cls, cfg: Config, **kwargs: Any) -> TelemetryServer:
+        # the velocity limits are values of this config (the constructor's default: the
+        # config defaults)
+        kwargs.setdefault("limits", CommandLimits.from_config(cfg))
         return cls(cfg.zenoh, cfg.robot.id, **kwargs)
 
     # ------------------------------------------------------------------ lifecycle
