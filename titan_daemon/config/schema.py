@@ -15,6 +15,10 @@ The CLI turns it into exit status 2.
 
 Adding a key: add a field with :func:`key` to the section's dataclass. The
 loader, ``check-config``, ``--set`` and the README's table are driven by it.
+
+Why one module: it is the one list of every key (the reference in docs/configuration.md
+is generated from it); split by section it would scatter the cross-section checks and
+the one place a user reads to find a key.
 """
 
 from __future__ import annotations

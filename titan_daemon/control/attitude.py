@@ -231,8 +231,10 @@ class AttitudeFeedback:
             support_legs = ()
         tilt = rate = 0.0
         if valid:
-            tilt = tilt_about_diagonal(state.roll_rad, state.pitch_rad, theta)
-            rate = phi1_rate(state.roll_rate_radps, state.pitch_rate_radps, theta)
+            # roll and pitch are about the body's heading: the diagonal relative to it
+            theta_b = theta - plan.yaw_rad
+            tilt = tilt_about_diagonal(state.roll_rad, state.pitch_rad, theta_b)
+            rate = phi1_rate(state.roll_rate_radps, state.pitch_rate_radps, theta_b)
             if not (math.isfinite(tilt) and math.isfinite(rate)):  # treat as stale
                 valid, tilt, rate = False, 0.0, 0.0
         if valid:

@@ -63,6 +63,8 @@ class Plan:
     swing progress in [0, 1) or None. swing_height_m: planned height of each swinging sole
     above its lift-off/touch-down ground (0 for support legs). com_m, com_mps, com_acc:
     the planned centre of mass of the whole robot (the sway trajectory while walking).
+    yaw_rad, yaw_rate_radps: the planned heading of the body (world frame, positive left)
+    and its rate; body-frame foot targets are the world ones turned back by it.
     """
 
     t: float
@@ -81,6 +83,8 @@ class Plan:
     com_m: np.ndarray | None = None
     com_mps: np.ndarray | None = None
     com_acc: np.ndarray | None = None
+    yaw_rad: float = 0.0
+    yaw_rate_radps: float = 0.0
 
 
 class Feedback(Protocol):

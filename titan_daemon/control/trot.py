@@ -113,6 +113,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -129,6 +130,7 @@ from titan_daemon.control.plan import (
     PlanOverride,
     RobotState,
 )
+from titan_daemon.control.route import Route, Segment
 from titan_daemon.control.support import support_line
 from titan_daemon.control.sway import OPTIMA, SwayTrajectory
 from titan_daemon.control.swing import SwingProfile
@@ -279,6 +281,15 @@ class _Walk:
     # The model's CoM is planned this far (x, y, m) from the sway so that the true one,
     # measured this far from the model's while standing, follows it (com_bias_m).
     com_bias: tuple[float, float] = (0.0, 0.0)
+    # The walk as the robot walks it (route.py): the straight walks it chains and the path
+    # that carries them, the soles before the walk (world), the stand's heading, the
+    # straight walks built for other speeds (by speed, m/s). None: a straight walk alone
+    # (the steady walks of other speeds, and the first one while its table is built).
+    route: Route | None = None
+    feet0_world: np.ndarray | None = None
+    steady: dict = field(default_factory=dict)
+    post_yaw: tuple[float, float, float] | None = None  # yaw, rate, acc at the stop
+    kind: str = "3d"  # the sway (gait.sway)
 
 
 @dataclass
@@ -314,12 +325,14 @@ class TrotController:
 
     # ---------------------------------------------------------------- commands
 
-    def reset_stand(self, body_xy: np.ndarray | None = None) -> None:
-        """Stand at body_xy (world) over the nominal footholds; forgets any walk."""
+    def reset_stand(self, body_xy: np.ndarray | None = None, yaw_rad: float = 0.0) -> None:
+        """Stand at body_xy (world) heading yaw_rad over the nominal footholds; forgets any
+        walk."""
         xy = np.zeros(2) if body_xy is None else np.asarray(body_xy, dtype=float)
         self._stand_body = np.array([xy[0], xy[1], self.height_m])
+        self._stand_yaw = float(yaw_rad)
         feet = np.zeros((4, 3))
-        feet[:, :2] = self.nominal_xy + xy
+        feet[:, :2] = _rotate(self.nominal_xy, self._stand_yaw) + xy
         self._stand_feet = feet
         self._walk: _Walk | None = None
 
@@ -336,6 +349,11 @@ class TrotController:
     def stand_body_m(self) -> np.ndarray:
         """The body centre of the current stand (world frame; a copy)."""
         return self._stand_body.copy()
+
+    @property
+    def stand_yaw_rad(self) -> float:
+        """The heading of the current stand (world frame, rad, positive left)."""
+        return self._stand_yaw
 
     @property
     def stand_feet_m(self) -> np.ndarray:
@@ -366,8 +384,34 @@ class TrotController:
         T = g.cycle_s if cycle_s is None else float(cycle_s)
         kind = g.sway if sway is None else sway
         start = t + self.transition_s(T)  # the four-leg pre-sway
+        # The first straight walk lives in the stand's frame (x along its heading).
+        yaw0 = self._stand_yaw
+        c, sn = math.cos(yaw0), math.sin(yaw0)
+        origin = self._stand_body[:2]
+        rel = self._stand_feet.copy()
+        rel[:, :2] -= origin
+        feet_s = rel.copy()
+        feet_s[:, 0] = c * rel[:, 0] + sn * rel[:, 1]
+        feet_s[:, 1] = -sn * rel[:, 0] + c * rel[:, 1]
+        w = self._straight_walk(t, start, V, beta, T, kind, feet_s)
+        w.holds = [None] * 4  # the table's footholds were the straight frame's
+        xr = w.c0 - w.stroke / 2.0 - V * w.sway_delay  # the reference line at walk time 0
+        w.route = Route.start(0.0, V, w, 0.0, origin[0] + c * xr, origin[1] + sn * xr, yaw0)
+        w.feet0_world = self._stand_feet.copy()
+        w.steady[_speed_key(V)] = w
+        row = self._walk_state(w, 0.0)[6]
+        w.start_offset = np.array(row[:3])
+        self._walk = w
+        return start
+
+    def _straight_walk(
+        self, t: float, start: float, V: float, beta: float, T: float, kind: str, feet0
+    ) -> _Walk:
+        """The straight walk at speed V from the stand ``feet0`` (the walk's own frame:
+        x forward, the stand centred at the origin), pre-sway from t, first support phase
+        at ``start``, with its CoM table."""
+        g = self.cfg.gait
         schedule = GaitSchedule(pattern=g.pattern, duty_factor=beta, cycle_s=T, start_s=start)
-        feet0 = self._stand_feet.copy()
         # Phase 0 is carried by the pair that does not step first (PAIRS[1]: fr, rl).
         a, b = (feet0[LEGS.index(leg), :2] for leg in PAIRS[1])
         theta, d = support_line(a, b)
@@ -405,6 +449,7 @@ class TrotController:
         else:
             stroke = L / 2.0
         w = _Walk(schedule, traj, c0, stroke, V, t, start, feet0, H, coef)
+        w.kind = kind
         w.com_bias = (float(self.com_bias_m[0]), float(self.com_bias_m[1]))
         w.sway_s = sway_s
         w.sway_delay = (T / 2.0 - sway_s) / 2.0 if window else 0.0
@@ -436,10 +481,99 @@ class TrotController:
             for ph in schedule.liftoff_phases
         )
         w.table = self._build_table(w)
-        row = w.table.at(0.0)
-        w.start_offset = np.array(row[:3])
-        self._walk = w
-        return start
+        return w
+
+    # ---------------------------------------------------------------- speed and turn
+
+    @property
+    def walk_velocity(self) -> tuple[float, float] | None:
+        """(forward speed m/s, yaw rate rad/s) the walk's route reaches last (after its
+        queued segments), or None when not walking."""
+        w = self._walk
+        if w is None or w.route is None:
+            return None
+        last = w.route.last
+        return last.speed, last.yaw_rate
+
+    @property
+    def walk_cycle_s(self) -> float | None:
+        return None if self._walk is None else self._walk.schedule.cycle_s
+
+    def has_steady(self, speed_mps: float) -> bool:
+        """A straight walk at this speed is ready for :meth:`queue_segment`."""
+        w = self._walk
+        return w is not None and _speed_key(speed_mps) in w.steady
+
+    def build_steady(self, speed_mps: float) -> Any:
+        """The straight walk at ``speed_mps`` with the current walk's gait (duty factor,
+        cycle, sway), for a segment of its route. Pure and slow (~15 ms: its CoM table);
+        may run in another thread; then :meth:`add_steady`."""
+        w = self._walk
+        if w is None:
+            raise ValueError("not walking")
+        sch = w.schedule
+        feet = np.zeros((4, 3))
+        feet[:, :2] = self.nominal_xy
+        sw = self._straight_walk(
+            -self.transition_s(sch.cycle_s),
+            0.0,
+            float(speed_mps),
+            sch.duty_factor,
+            sch.cycle_s,
+            w.kind,
+            feet,
+        )
+        return sw
+
+    def add_steady(self, speed_mps: float, steady: Any) -> None:
+        """Keep a straight walk :meth:`build_steady` made (for the current walk only)."""
+        w = self._walk
+        if w is not None and steady.schedule.cycle_s == w.schedule.cycle_s:
+            if len(w.steady) > 32:  # a long teleop session: forget the oldest speeds
+                for k in list(w.steady)[1:9]:
+                    del w.steady[k]
+            w.steady[_speed_key(speed_mps)] = steady
+
+    def next_boundary(self, t: float) -> float | None:
+        """The first cycle boundary after t (absolute time) at which a new segment can
+        begin: after the walk's first cycle and after the last queued segment's blend;
+        None when not walking or stopping."""
+        w = self._walk
+        if w is None or w.route is None or w.stop is not None:
+            return None
+        T = w.schedule.cycle_s
+        tau = max(t - w.start, 0.0)
+        m = max(math.floor(tau / T + 1e-9) + 1, 1)
+        tau_b = m * T
+        last = w.route.last
+        while tau_b < last.blend_end - 1e-9 or tau_b <= last.t0 + 1e-9:
+            tau_b += T
+        return w.start + tau_b
+
+    def queue_segment(self, t: float, speed_mps: float, yaw_rate_radps: float) -> float:
+        """From the next cycle boundary after t (:meth:`next_boundary`) walk at
+        ``speed_mps`` turning at ``yaw_rate_radps``, blended over one cycle (route.py).
+        The straight walk of that speed must be ready (:meth:`has_steady`). Returns the
+        absolute time the segment begins. Raises ValueError when it cannot be queued."""
+        w = self._walk
+        t_b = self.next_boundary(t)
+        if w is None or w.route is None or t_b is None:
+            raise ValueError("not walking (or stopping): no cycle boundary to change at")
+        key = _speed_key(speed_mps)
+        if key not in w.steady:
+            raise ValueError(f"no straight walk at {speed_mps:g} m/s built (build_steady)")
+        sw = w.steady[key]
+        T = w.schedule.cycle_s
+        tau_b = t_b - w.start
+        base = tau_b if sw is w else T  # the first walk runs on the walk's own clock
+        w.route.append(tau_b, float(speed_mps), float(yaw_rate_radps), sw, base, T)
+        # Legs on the ground plan their next foothold afresh on the new route (a leg in
+        # the air keeps its target: it lands for a phase the change barely moves).
+        gs = w.schedule.state(t)
+        for i in range(4):
+            if gs.swing[i] is None:
+                w.holds[i] = None
+        return t_b
 
     def request_stop(self, t: float) -> float:
         """Stop the walk at the next half-cycle boundary (all feet down); returns the time
@@ -450,9 +584,10 @@ class TrotController:
         if w.stop is None:
             w.stop = max(w.schedule.stop_time(max(t, w.start)), w.start)
             w.schedule = w.schedule.with_stop(w.stop)
-            p, v, a, _, _, _, row = self._walk_state(w, w.stop - w.start)
+            p, v, a, _, _, _, row, yaw = self._walk_state(w, w.stop - w.start)
             w.post = (p, v, a)
             w.post_offset = np.array(row[:3])
+            w.post_yaw = yaw
         return w.stop + self.transition_s(w.schedule.cycle_s)
 
     # ---------------------------------------------------------------- plan
@@ -501,33 +636,75 @@ class TrotController:
             a.append((c1 * e1 + c2 * e2) / (s * s) + 2.0 * a2)
         return p, v, a
 
+    def _deviation(self, seg: Segment, tau: float) -> tuple[list[float], list[float]]:
+        """The straight walk of a segment at walk time tau: its centre of mass's deviation
+        from its reference line (p, v, a: 9 values, the walk's own frame) and its table row
+        (body-to-CoM offset, its rates, link torques)."""
+        sw: _Walk = seg.plan
+        tw = seg.base + (tau - seg.t0)
+        cp, cv, ca = self._com_walk(sw, tw)
+        cp[0] -= sw.c0 - sw.stroke / 2.0 + sw.speed * (tw - sw.sway_delay)
+        cv[0] -= sw.speed
+        return cp + cv + ca, sw.table.at(tw)
+
     def _walk_state(self, w: _Walk, tau: float):
-        """(body p, v, a, com p, v, a, table row) of the walk at tau >= 0 (arrays)."""
-        cp, cv, ca = self._com_walk(w, tau)
-        row = w.table.at(tau)
+        """(body p, v, a, com p, v, a, table row, (yaw, yaw rate, yaw acceleration)) of the
+        walk at tau >= 0 (world frame; route.py: the segment's straight walk carried along
+        the path, blended from the previous segment's at its start)."""
+        route = w.route
+        assert route is not None
+        i = route.segment_index(tau)
+        seg = route.segments[i]
+        d, row = self._deviation(seg, tau)
+        s, sd, sdd = seg.weight(tau)
+        if s < 1.0 and i > 0:
+            q, qrow = self._deviation(route.segments[i - 1], tau)
+            d = _blend(q, d, s, sd, sdd)
+            row = _blend(qrow[:9], row[:9], s, sd, sdd) + [
+                a + s * (b - a) for a, b in zip(qrow[9:], row[9:], strict=True)
+            ]
+        ps = seg.state(tau)
+        c, sn = math.cos(ps.yaw), math.sin(ps.yaw)
+        wz, wd = ps.yaw_rate, ps.yaw_acc
+        com = _turn(d, c, sn, wz, wd)
+        off = _turn(row[:9], c, sn, wz, wd)
+        cp = [ps.x + com[0], ps.y + com[1], com[2]]
+        cv = [ps.vx + com[3], ps.vy + com[4], com[5]]
+        ca = [ps.ax + com[6], ps.ay + com[7], com[8]]
         out = np.array(
             [
-                [cp[0] - row[0], cp[1] - row[1], cp[2] - row[2]],
-                [cv[0] - row[3], cv[1] - row[4], cv[2] - row[5]],
-                [ca[0] - row[6], ca[1] - row[7], ca[2] - row[8]],
+                [cp[0] - off[0], cp[1] - off[1], cp[2] - off[2]],
+                [cv[0] - off[3], cv[1] - off[4], cv[2] - off[5]],
+                [ca[0] - off[6], ca[1] - off[7], ca[2] - off[8]],
                 cp,
                 cv,
                 ca,
             ]
         )
         out.setflags(write=False)  # the plan's arrays are views of it
-        return out[0], out[1], out[2], out[3], out[4], out[5], row
+        row = off + list(row[9:])  # the offset in world axes, the link torques
+        return out[0], out[1], out[2], out[3], out[4], out[5], row, (ps.yaw, wz, wd)
 
     def _crossing(self, w: _Walk, k: int) -> float:
         return w.c0 + k * w.stroke
 
     def _foothold(self, w: _Walk, leg: int, n: int) -> np.ndarray:
-        """Foothold of a leg after its n-th swing of the walk (n = 0: before the walk)."""
+        """Foothold of a leg after its n-th swing of the walk (n = 0: before the walk):
+        on the walk's route, the path's pose at the middle of the phase the leg lands for
+        plus the leg's nominal stance offset (route.py); in a straight walk alone, its
+        crossing plus the offset."""
         if n == 0:
-            return w.feet0[leg]
+            return w.feet0[leg] if w.route is None else w.feet0_world[leg]
         pair = _PAIR_OF[LEGS[leg]]
         k = 2 * (n - 1) + 1 if pair == 0 else 2 * n  # the phase it lands for
         out = np.zeros(3)
+        if w.route is not None:
+            ps = w.route.state((k + 0.5) * w.schedule.cycle_s / 2.0 + w.sway_delay)
+            c, sn = math.cos(ps.yaw), math.sin(ps.yaw)
+            nx, ny = self.nominal_xy[leg]
+            out[0] = ps.x + c * nx - sn * ny
+            out[1] = ps.y + sn * nx + c * ny
+            return out
         out[0] = self._crossing(w, k) + self.nominal_xy[leg, 0]
         out[1] = self.nominal_xy[leg, 1]
         return out
@@ -637,39 +814,63 @@ class TrotController:
                 if override is not None:
                     return override, None
             return self._static_plan(
-                t, "stand", self._stand_body, zero3, zero3, self._stand_feet, self.stand_offset
+                t,
+                "stand",
+                self._stand_body,
+                zero3,
+                zero3,
+                self._stand_feet,
+                self.stand_offset,
+                self._stand_yaw,
             ), None
         T = w.schedule.cycle_s
+        yaw0 = self._stand_yaw
         if t < w.pre_start:
             return self._static_plan(
-                t, "stand", self._stand_body, zero3, zero3, w.feet0, self.stand_offset
+                t, "stand", self._stand_body, zero3, zero3, w.feet0_world, self.stand_offset, yaw0
             ), None
         D = self.transition_s(T)
-        if t < w.start:  # pre-sway from rest
-            p1, v1, a1, _, _, _, _ = self._walk_state(w, 0.0)
+        if t < w.start:  # pre-sway from rest (the first segment is straight: no turn)
+            p1, v1, a1 = self._walk_state(w, 0.0)[:3]
             s = (t - w.pre_start) / D
             p, v, a = quintic(self._stand_body, zero3, zero3, p1, v1, a1, D, t - w.pre_start)
             off = self.stand_offset + s * (w.start_offset - self.stand_offset)
-            return self._static_plan(t, "pre_sway", p, v, a, w.feet0, off), None
+            return self._static_plan(t, "pre_sway", p, v, a, w.feet0_world, off, yaw0), None
         if w.stop is not None and t >= w.stop:  # post-sway to rest, then stand
             p0, v0, a0 = w.post
             feet = np.array(
                 [self._foothold(w, i, self._swings_done(w, i, w.stop)) for i in range(4)]
             )
-            # Come to rest centred over the four feet (a symmetric stand to start from).
+            # Come to rest centred over the four feet (a symmetric stand to start from),
+            # heading as the path at the stop (between the two pairs' phase headings).
             rest = np.array([feet[:, 0].mean(), feet[:, 1].mean(), self.height_m])
+            y0, yr0, ya0 = w.post_yaw
+            y_rest = y0 + 0.5 * yr0 * D  # where the turn coasts to
             if t >= w.stop + D:
                 self._stand_body, self._stand_feet, self._walk = rest, feet, None
+                self._stand_yaw = y_rest
                 return self._static_plan(
-                    t, "stand", rest, zero3, zero3, feet, self.stand_offset
+                    t, "stand", rest, zero3, zero3, feet, self.stand_offset, y_rest
                 ), None
             s = (t - w.stop) / D
             p, v, a = quintic(p0, v0, a0, rest, zero3, zero3, D, t - w.stop)
+            yaw, yr, _ = quintic(
+                np.array([y0]),
+                np.array([yr0]),
+                np.array([ya0]),
+                np.array([y_rest]),
+                0.0,
+                0.0,
+                D,
+                t - w.stop,
+            )
             off = w.post_offset + s * (self.stand_offset - w.post_offset)
-            return self._static_plan(t, "post_sway", p, v, a, feet, off), None
+            return self._static_plan(
+                t, "post_sway", p, v, a, feet, off, float(yaw[0]), float(yr[0])
+            ), None
         # walking
         gs = w.schedule.state(t)
-        p, v, a, cp, cv, ca, row = self._walk_state(w, t - w.start)
+        p, v, a, cp, cv, ca, row, (yaw, yaw_rate, _) = self._walk_state(w, t - w.start)
         feet, feet_v, heights = self._feet_walk(w, t, gs)
         # The carrying diagonal's feet stand still for the half cycle: one line per half.
         key = (gs.cycle, gs.half)
@@ -699,10 +900,12 @@ class TrotController:
             cp,
             cv,
             ca,
+            yaw,
+            yaw_rate,
         )
         return plan, row
 
-    def _static_plan(self, t, mode, p, v, a, feet, offset) -> Plan:
+    def _static_plan(self, t, mode, p, v, a, feet, offset, yaw=0.0, yaw_rate=0.0) -> Plan:
         # Four-leg support: the CoM is the body plus the (slowly varying) offset.
         p = np.asarray(p, float)
         a = np.asarray(a, float)
@@ -724,6 +927,8 @@ class TrotController:
             com,
             np.asarray(v, float),
             a,
+            yaw,
+            yaw_rate,
         )
 
     # ---------------------------------------------------------------- step
@@ -737,15 +942,30 @@ class TrotController:
         plan, row = self._plan(t)
         body_off, feet_off = self.feedback.correct(state, plan)
         body = plan.body_m + body_off
-        feet_b = plan.feet_m + feet_off - body
-        ik = self.kin.ik(feet_b)
-        q = ik.q_rad
+        feet_w = plan.feet_m + feet_off - body  # world axes
+        v_w = plan.feet_mps - plan.body_mps
         c = self.cfg.control
         forces = self._foot_forces(plan, c.dynamic_feedforward) if c.gravity_feedforward else None
+        yaw = plan.yaw_rad
+        if yaw != 0.0 or plan.yaw_rate_radps != 0.0:
+            # Body frame: turn the world vectors back by the heading; the body's own turn
+            # adds -w x r to the feet's velocity relative to it.
+            feet_b = feet_w.copy()
+            feet_b[:, :2] = _rotate(feet_w[:, :2], -yaw)
+            v_b = v_w.copy()
+            v_b[:, :2] = _rotate(v_w[:, :2], -yaw)
+            wz = plan.yaw_rate_radps
+            v_b[:, 0] += wz * feet_b[:, 1]
+            v_b[:, 1] -= wz * feet_b[:, 0]
+            if forces is not None:
+                cy, sy = math.cos(yaw), math.sin(yaw)
+                forces = [[cy * f[0] + sy * f[1], -sy * f[0] + cy * f[1], f[2]] for f in forces]
+        else:
+            feet_b, v_b = feet_w, v_w
+        ik = self.kin.ik(feet_b)
+        q = ik.q_rad
         extra = row[9:] if forces is not None and c.dynamic_feedforward and row else None
-        qd, tau = self._rates_and_torques(
-            q.tolist(), (plan.feet_mps - plan.body_mps).tolist(), forces, extra
-        )
+        qd, tau = self._rates_and_torques(q.tolist(), v_b.tolist(), forces, extra)
         targets = JointTargets(q, qd, self._kp, self._kd, tau)
         return targets, plan, ik.faults() if not ik.ok else []
 
@@ -827,3 +1047,54 @@ def _zmp(p, a) -> np.ndarray:
     ax, ay, az = a.tolist()
     k = pz / (G + az)
     return np.array([px - k * ax, py - k * ay])
+
+
+def _speed_key(v: float) -> float:
+    return round(float(v), 6)
+
+
+def _rotate(xy: np.ndarray, yaw: float) -> np.ndarray:
+    """Points (..., 2) turned by yaw about the origin."""
+    c, sn = math.cos(yaw), math.sin(yaw)
+    xy = np.asarray(xy, dtype=float)
+    out = np.empty_like(xy)
+    out[..., 0] = c * xy[..., 0] - sn * xy[..., 1]
+    out[..., 1] = sn * xy[..., 0] + c * xy[..., 1]
+    return out
+
+
+def _blend(a: Sequence[float], b: Sequence[float], s: float, sd: float, sdd: float) -> list[float]:
+    """(p, v, a) triples of 3 blended from a to b by the weight s(t) (with its rates):
+    (1 - s) a + s b, and the derivatives of that product."""
+    out = []
+    for k in range(3):
+        dp, dv = b[k] - a[k], b[3 + k] - a[3 + k]
+        out.append(a[k] + s * dp)
+    for k in range(3):
+        dp, dv = b[k] - a[k], b[3 + k] - a[3 + k]
+        out.append(a[3 + k] + s * dv + sd * dp)
+    for k in range(3):
+        dp, dv, da = b[k] - a[k], b[3 + k] - a[3 + k], b[6 + k] - a[6 + k]
+        out.append(a[6 + k] + s * da + 2.0 * sd * dv + sdd * dp)
+    return out
+
+
+def _turn(d: Sequence[float], c: float, sn: float, wz: float, wd: float) -> list[float]:
+    """A vector's (p, v, a) (9 values) given in a frame turning at heading (c, sn) = (cos,
+    sin) with rate wz and acceleration wd, as world (p, v, a): R d, R (d' + w J d),
+    R (d'' + 2 w J d' + w' J d - w^2 d) in x, y (J: a quarter turn left); z as is."""
+    px, py, vx, vy, ax, ay = d[0], d[1], d[3], d[4], d[6], d[7]
+    lvx, lvy = vx - wz * py, vy + wz * px
+    lax = ax - 2.0 * wz * vy - wd * py - wz * wz * px
+    lay = ay + 2.0 * wz * vx + wd * px - wz * wz * py
+    return [
+        c * px - sn * py,
+        sn * px + c * py,
+        d[2],
+        c * lvx - sn * lvy,
+        sn * lvx + c * lvy,
+        d[5],
+        c * lax - sn * lay,
+        sn * lax + c * lay,
+        d[8],
+    ]

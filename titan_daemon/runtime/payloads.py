@@ -99,7 +99,7 @@ def phi1_about_diagonal(
     diag = plan.support_diagonal if plan is not None else None
     if diag is None or sum(plan.support) != 2:
         return None
-    theta = diag[0]
+    theta = diag[0] - plan.yaw_rad  # the sensor's roll and pitch are about the heading
     return tilt_about_diagonal(roll, pitch, theta), phi1_rate(roll_rate, pitch_rate, theta)
 
 
