@@ -127,6 +127,50 @@ def test_status_fills_state_and_reason_before_telemetry():
     assert "alive yes" in text and "faults    estop" in text
 
 
+def velocity_tick(velocity) -> dict:
+    tick = sample_tick()
+    tick["gait"]["velocity"] = velocity
+    return tick
+
+
+def test_render_shows_commanded_and_measured_velocity_when_the_gait_stream_has_them():
+    view = MonitorView("t1")
+    commanded = {"vx_mps": 0.2, "vy_mps": 0.0, "wz_radps": 0.1}
+    measured = {"vx_mps": 0.187, "vy_mps": -0.004, "wz_radps": 0.095}
+    fill(view, velocity_tick({"commanded": commanded, "measured": measured}), now=1.0)
+    assert view.velocity() == (commanded, measured)
+    line = next(x for x in view.render(1.0).splitlines() if x.startswith("velocity"))
+    assert "commanded vx 0.200 vy 0.000 m/s  wz +0.100 rad/s" in line
+    assert "measured vx 0.187 vy -0.004 m/s  wz +0.095 rad/s" in line
+    summary = view.summary_line(1.0)
+    assert "v_cmd=0.20,0.00,+0.10 v_meas=0.19,-0.00,+0.10" in summary
+
+
+@pytest.mark.parametrize(
+    "velocity",
+    [
+        {"commanded": {"vx_mps": None, "vy_mps": None, "wz_radps": None}, "measured": None},
+        {"commanded": "fast"},
+        {},
+    ],
+)
+def test_null_or_partial_velocity_shows_dashes(velocity):
+    view = MonitorView("t1")
+    fill(view, velocity_tick(velocity), now=1.0)
+    line = next(x for x in view.render(1.0).splitlines() if x.startswith("velocity"))
+    assert line.count("vx - vy - m/s  wz - rad/s") == 2
+    assert "v_cmd=-,-,- v_meas=-,-,-" in view.summary_line(1.0)
+
+
+@pytest.mark.parametrize("velocity", [None, "x", [0.1, 0.0]])
+def test_without_a_velocity_object_there_is_no_velocity_line(velocity):
+    view = MonitorView("t1")
+    tick = sample_tick() if velocity is None else velocity_tick(velocity)
+    fill(view, tick, now=1.0)
+    assert view.velocity() is None
+    assert "velocity" not in view.render(1.0) and "v_cmd" not in view.summary_line(1.0)
+
+
 def test_summary_line_is_one_line():
     view = MonitorView("t1")
     fill(view, sample_tick(), now=1.0)
@@ -156,6 +200,14 @@ def cmd_args(*argv):
         ),
         (["estop"], {}),
         (["estop", "--json", '{"why": "test"}'], {"why": "test"}),
+        (
+            ["velocity", "--vx", "0.2", "--vy", "0", "--wz", "0.1"],
+            {"vx_mps": 0.2, "vy_mps": 0.0, "wz_radps": 0.1},
+        ),
+        (["velocity", "--wz", "-0.1"], {"wz_radps": -0.1}),
+        (["velocity", "--vx-mps", "0", "--wz-radps", "0"], {"vx_mps": 0.0, "wz_radps": 0.0}),
+        (["velocity", "--json", '{"vx_mps": 0.1}'], {"vx_mps": 0.1}),
+        (["velocity", "--vx", "5"], {"vx_mps": 5.0}),  # the daemon checks its own limits
     ],
 )
 def test_cmd_builds_the_payload(argv, payload):
@@ -172,6 +224,12 @@ def test_cmd_builds_the_payload(argv, payload):
         (["estop", "now"], "takes no positional value"),
         (["mode", "walk", "--json", "{}"], "not both"),
         (["mode", "--json", "{mode"], "not valid JSON"),
+        (["velocity"], "cmd velocity needs --vx, --vy or --wz"),
+        (["velocity", "--speed", "0.1"], "belong to 'cmd gait'"),
+        (["gait", "--vx", "0.1"], "--vx/--vy/--wz belong to 'cmd velocity'"),
+        (["mode", "walk", "--wz", "0.1"], "belong to 'cmd velocity'"),
+        (["velocity", "0.2"], "takes no positional value"),
+        (["velocity", "--vx", "0.1", "--json", "{}"], "not both"),
     ],
 )
 def test_cmd_usage_errors_exit_2(argv, why, capsys):
@@ -242,6 +300,21 @@ def test_cmd_exit_codes_against_a_daemon(daemon, capsys):
     assert json.loads(capsys.readouterr().out.splitlines()[-1])["reason"] == "cmd stand"
     assert run(["cmd", "estop", "--connect", ep, "--robot", "other", "--timeout", "0.5"]) == 3
     assert handler.calls == [("mode", {"mode": "stand"}), ("mode", {"mode": "walk"}), ("estop", {})]
+
+
+@pytest.mark.timeout(15)
+def test_cmd_velocity_against_a_daemon(daemon, capsys):
+    ep, handler = daemon
+    base = ["--connect", ep, "--robot", "t1"]
+    assert run(["cmd", "velocity", "--vx", "0.2", "--wz", "0.1", *base]) == 0
+    assert json.loads(capsys.readouterr().out)["ok"] is True
+    assert run(["cmd", "velocity", "--vy", "0.1", *base]) == 1  # refused by validation
+    assert "lateral stepping is not built" in capsys.readouterr().out
+    assert run(["cmd", "velocity", "--json", '{"wz_radps": -0.2}', *base]) == 0
+    assert handler.calls == [
+        ("velocity", {"vx_mps": 0.2, "wz_radps": 0.1}),
+        ("velocity", {"wz_radps": -0.2}),
+    ]
 
 
 @pytest.mark.timeout(10)

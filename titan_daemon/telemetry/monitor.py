@@ -27,7 +27,7 @@ from titan_daemon.runtime.streams import STREAMS
 from titan_daemon.telemetry.session import DEFAULT_ENDPOINT, KeySpace, client_config
 
 EXIT_OK, EXIT_REFUSED, EXIT_USAGE, EXIT_NO_REPLY = 0, 1, 2, 3
-CMD_VERBS = ("mode", "estop", "gait", "status")
+CMD_VERBS = ("mode", "estop", "gait", "velocity", "status")
 
 _CLEAR = "\x1b[H\x1b[2J"
 
@@ -51,6 +51,20 @@ def _ms(seconds: Any) -> str:
 
 def _legs(x: Any) -> str:
     return ",".join(x) if isinstance(x, list) and x else "-"
+
+
+def velocity_text(v: Any) -> str:
+    """``vx 0.200 vy 0.000 m/s  wz +0.100 rad/s`` of a velocity object (``-`` for what is
+    missing or null)."""
+    g = v.get if isinstance(v, dict) else {}.get
+    return (
+        f"vx {_num(g('vx_mps'))} vy {_num(g('vy_mps'))} m/s  wz {_num(g('wz_radps'), '+.3f')} rad/s"
+    )
+
+
+def _velocity_short(v: Any) -> str:
+    g = v.get if isinstance(v, dict) else {}.get
+    return f"{_num(g('vx_mps'), '.2f')},{_num(g('vy_mps'), '.2f')},{_num(g('wz_radps'), '+.2f')}"
 
 
 class MonitorView:
@@ -124,6 +138,15 @@ class MonitorView:
         latest, status, _ = self._snapshot()
         return str(latest.get("gait", {}).get("state") or status.get("state") or "unknown")
 
+    def velocity(self) -> tuple[Any, Any] | None:
+        """(commanded, measured) of the gait stream's ``velocity`` object, None while the
+        stream has none (a daemon without velocity commands)."""
+        latest, _, _ = self._snapshot()
+        v = latest.get("gait", {}).get("velocity")
+        if not isinstance(v, dict):
+            return None
+        return v.get("commanded"), v.get("measured")
+
     def render(self, now: float) -> str:
         """The full screen (multi-line text)."""
         latest, status, _ = self._snapshot()
@@ -155,6 +178,12 @@ class MonitorView:
             f"  speed {_num(g('speed_mps'), '.3f', ' m/s')}  support {_legs(g('support_legs'))}"
             f"  feedback {g('feedback', '-')}  sway {g('sway', '-')}"
         )
+        velocity = self.velocity()
+        if velocity is not None:
+            lines.append(
+                f"velocity  commanded {velocity_text(velocity[0])}"
+                f"   measured {velocity_text(velocity[1])}"
+            )
         zmp, est = body.get("zmp") or {}, body.get("estimated") or {}
         if body:
             diagonal = body.get("support_diagonal") or {}
@@ -192,10 +221,16 @@ class MonitorView:
         loop = latest.get("diagnostics", {}).get("loop") or {}
         faults = latest.get("diagnostics", {}).get("faults") or []
         stale = self.staleness(now)
+        velocity = self.velocity()
+        v = (
+            ""
+            if velocity is None
+            else f" v_cmd={_velocity_short(velocity[0])} v_meas={_velocity_short(velocity[1])}"
+        )
         return (
             f"{self.robot_id} state={self.state()} roll={_deg(att.get('roll_rad')).strip()}"
             f" pitch={_deg(att.get('pitch_rad')).strip()} phi1={_deg(att.get('phi1_rad')).strip()}"
-            f" phase={_num(gait.get('phase'), 'd')} support={_legs(gait.get('support_legs'))}"
+            f" phase={_num(gait.get('phase'), 'd')} support={_legs(gait.get('support_legs'))}{v}"
             f" rate={_num(loop.get('rate_hz'), '.1f')}Hz p99={_ms(loop.get('period_p99_s'))}"
             f" overruns={_num(loop.get('overruns'), 'd')} faults={','.join(faults) or 'none'}"
             + (f" [{stale}]" if stale else "")
@@ -231,7 +266,7 @@ def _joint_misses(joints: dict[str, Any]) -> list[str]:
 # --------------------------------------------------------------------------- sessions
 
 
-def _open(args: argparse.Namespace) -> Any:
+def open_session(args: argparse.Namespace) -> Any:
     """Open the client session, or print why not and return None."""
     import zenoh
 
@@ -249,7 +284,9 @@ def _open(args: argparse.Namespace) -> Any:
         return None
 
 
-def _client_args(p: argparse.ArgumentParser) -> None:
+def add_client_args(p: argparse.ArgumentParser, *, robot_from_config: bool = False) -> None:
+    """--connect, --robot, --zenoh-config of the client commands. ``robot_from_config``:
+    --robot defaults to None (the caller takes robot.id of its --config)."""
     p.add_argument(
         "--connect",
         metavar="ENDPOINT",
@@ -260,8 +297,9 @@ def _client_args(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--robot",
         metavar="ID",
-        default=Config().robot.id,
-        help="robot id: keys titan/<ID>/... (default %(default)s)",
+        default=None if robot_from_config else Config().robot.id,
+        help="robot id: keys titan/<ID>/... (default "
+        + ("robot.id of the config)" if robot_from_config else "%(default)s)"),
     )
     p.add_argument(
         "--zenoh-config",
@@ -278,7 +316,7 @@ def run_monitor(args: argparse.Namespace, out: TextIO | None = None) -> int:
     out = out or sys.stdout
     keys = KeySpace(args.robot)
     view = MonitorView(args.robot, stale_after_s=args.stale)
-    session = _open(args)
+    session = open_session(args)
     if session is None:
         return EXIT_NO_REPLY
     clock: Callable[[], float] = time.monotonic
@@ -358,15 +396,20 @@ def _no_telemetry(keys: KeySpace) -> int:
 
 def build_payload(args: argparse.Namespace) -> tuple[str | None, str | None]:
     """(payload JSON text, usage error) of a ``cmd`` invocation."""
-    flags = {
+    gait_flags = {
         "speed_mps": args.speed,
         "duty_factor": args.duty,
         "cycle_s": args.cycle,
         "feedback": args.feedback,
     }
-    given = {k: v for k, v in flags.items() if v is not None}
-    if given and args.verb != "gait":
+    velocity_flags = {"vx_mps": args.vx, "vy_mps": args.vy, "wz_radps": args.wz}
+    gait = {k: v for k, v in gait_flags.items() if v is not None}
+    velocity = {k: v for k, v in velocity_flags.items() if v is not None}
+    if gait and args.verb != "gait":
         return None, "--speed/--duty/--cycle/--feedback belong to 'cmd gait'"
+    if velocity and args.verb != "velocity":
+        return None, "--vx/--vy/--wz belong to 'cmd velocity'"
+    given = gait or velocity
     if args.value is not None and args.verb != "mode":
         return None, f"'cmd {args.verb}' takes no positional value (only 'cmd mode MODE')"
     if args.json is not None:
@@ -385,6 +428,11 @@ def build_payload(args: argparse.Namespace) -> tuple[str | None, str | None]:
         if not given:
             return None, "cmd gait needs --speed, --duty, --cycle or --feedback (or --json)"
         return json.dumps(given), None
+    if args.verb == "velocity":
+        if not given:
+            return None, "cmd velocity needs --vx, --vy or --wz (or --json)"
+        # the values as given: the daemon checks the limits of its own config
+        return json.dumps(given), None
     if args.verb == "estop":
         return "{}", None
     return None, None  # status: a plain query
@@ -397,7 +445,7 @@ def run_cmd(args: argparse.Namespace) -> int:
         return EXIT_USAGE
     keys = KeySpace(args.robot)
     key = keys.status if args.verb == "status" else keys.cmd(args.verb)
-    session = _open(args)
+    session = open_session(args)
     if session is None:
         return EXIT_NO_REPLY
     try:
@@ -441,7 +489,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "phi1, gait, loop timing, bus load, joint misses and faults, refreshed in place "
         "(plain summary lines when stdout is not a terminal). Warns when telemetry stops.",
     )
-    _client_args(p)
+    add_client_args(p)
     p.add_argument("--interval", type=float, default=0.5, help="refresh period [s]")
     p.add_argument("--duration", type=float, default=None, help="stop after S seconds")
     p.add_argument(
@@ -458,17 +506,39 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "cmd",
         help="send a command to a running daemon and print the reply",
         description="Send a command (query titan/<ID>/cmd/<VERB>) and print the JSON reply. "
-        "Examples: 'cmd mode walk', 'cmd gait --speed 0.1 --feedback bc', 'cmd estop', "
+        "Examples: 'cmd mode walk', 'cmd gait --speed 0.1 --feedback bc', "
+        "'cmd velocity --vx 0.2 --wz 0.1', 'cmd estop', "
         "'cmd mode --json {\"mode\":\"stand\"}', 'cmd status'. Exit 0 ok, 1 refused, "
         "2 usage error, 3 no reply.",
     )
-    c.add_argument("verb", metavar="VERB", choices=CMD_VERBS, help="mode, estop, gait or status")
+    c.add_argument(
+        "verb", metavar="VERB", choices=CMD_VERBS, help="mode, estop, gait, velocity or status"
+    )
     c.add_argument("value", metavar="MODE", nargs="?", help="for mode: stand, walk, stop, ...")
     c.add_argument("--json", metavar="PAYLOAD", default=None, help="the payload as JSON")
     c.add_argument("--speed", "--speed-mps", type=float, default=None, help="gait: m/s")
     c.add_argument("--duty", "--duty-factor", type=float, default=None, help="gait: duty factor")
     c.add_argument("--cycle", "--cycle-s", type=float, default=None, help="gait: cycle T [s]")
     c.add_argument("--feedback", default=None, help="gait: attitude feedback none|a|b|c|d|bc")
-    _client_args(c)
+    c.add_argument(
+        "--vx", "--vx-mps", metavar="M/S", type=float, default=None, help="velocity: forward m/s"
+    )
+    c.add_argument(
+        "--vy",
+        "--vy-mps",
+        metavar="M/S",
+        type=float,
+        default=None,
+        help="velocity: lateral m/s (0)",
+    )
+    c.add_argument(
+        "--wz",
+        "--wz-radps",
+        metavar="RAD/S",
+        type=float,
+        default=None,
+        help="velocity: yaw rad/s, + = left",
+    )
+    add_client_args(c)
     c.add_argument("--timeout", type=float, default=3.0, help="wait for the reply [s] (3)")
     c.set_defaults(func=run_cmd)
