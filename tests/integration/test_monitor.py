@@ -149,6 +149,7 @@ def test_render_shows_commanded_and_measured_velocity_when_the_gait_stream_has_t
 @pytest.mark.parametrize(
     "velocity",
     [
+        {"commanded": None, "measured": {"vx_mps": None, "vy_mps": None, "wz_radps": None}},
         {"commanded": {"vx_mps": None, "vy_mps": None, "wz_radps": None}, "measured": None},
         {"commanded": "fast"},
         {},
@@ -165,7 +166,9 @@ def test_null_or_partial_velocity_shows_dashes(velocity):
 @pytest.mark.parametrize("velocity", [None, "x", [0.1, 0.0]])
 def test_without_a_velocity_object_there_is_no_velocity_line(velocity):
     view = MonitorView("t1")
-    tick = sample_tick() if velocity is None else velocity_tick(velocity)
+    tick = velocity_tick(velocity)
+    if velocity is None:  # a daemon from before velocity commands
+        del tick["gait"]["velocity"]
     fill(view, tick, now=1.0)
     assert view.velocity() is None
     assert "velocity" not in view.render(1.0) and "v_cmd" not in view.summary_line(1.0)
