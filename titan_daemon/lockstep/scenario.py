@@ -22,7 +22,7 @@ from pathlib import Path
 from typing import Any
 
 from titan_daemon.config import Config, load_config
-from titan_daemon.lockstep import paper_scenarios, walks
+from titan_daemon.lockstep import paper_scenarios, velocity_walks, walks
 from titan_daemon.lockstep.record import ScenarioRecorder, run_paths
 from titan_daemon.lockstep.walks import GaitRefused, ObserverFor, run_walk, scenario_runs
 
@@ -35,7 +35,16 @@ __all__ = [
     "scenario_config",
 ]
 
-SCENARIOS = ("stand", "flat-trot", "energy", "generalized-trot", "step", "push", "payload")
+SCENARIOS = (
+    "stand",
+    "flat-trot",
+    "energy",
+    "generalized-trot",
+    "step",
+    "push",
+    "payload",
+    *velocity_walks.SCENARIOS,
+)
 COMMANDS = (*SCENARIOS, "sweep")  # sweep: many scenarios, titan_daemon.lockstep.sweep
 
 
@@ -47,7 +56,9 @@ def scenario_config(
     paper's gait of that experiment; ``walks.SETTINGS``), then ``overrides``
     (``--set``), which always win.
     :func:`run_scenario` runs the config it is given as it is."""
-    settings = {**walks.SETTINGS, **paper_scenarios.SETTINGS}.get(name, {})
+    settings = {**walks.SETTINGS, **paper_scenarios.SETTINGS, **velocity_walks.SETTINGS}.get(
+        name, {}
+    )
     return load_config(path, [*paper_scenarios.settings_overrides(settings), *overrides])
 
 
@@ -83,6 +94,8 @@ def run_scenario(
         if name == "energy":
             return {"scenario": "energy", "feedback": cfg.control.feedback, "runs": results}
         return results[0]
+    if name in velocity_walks.SCENARIOS:
+        return velocity_walks.run_velocity_scenario(cfg, name, duration_s, progress, observer_for)
     if name in ("generalized-trot", "step", "push", "payload"):
         SCENARIO_RUNNERS = paper_scenarios.SCENARIO_RUNNERS
         if name != "push":
@@ -148,9 +161,16 @@ def _summary(r: dict[str, Any]) -> str:
         "energy_j",
         "specific_resistance",
         "realtime_factor",
+        "speed_error_rms_mps",
+        "yaw_rate_error_rms_radps",
+        "heading_error_end_deg",
+        "turned_deg",
+        "position_error_end_m",
     )
     lines = [f"{r['scenario']} (sway {r.get('sway')}, feedback {r['feedback']})"]
     for k in keys:
+        if k not in r:
+            continue
         v = r.get(k)
         lines.append(f"  {k:24s} {v:.4g}" if isinstance(v, float) else f"  {k:24s} {v}")
     return "\n".join(lines)
@@ -185,6 +205,15 @@ def _cmd(args: argparse.Namespace) -> int:
         except GaitRefused as e:
             print(f"titan-daemon scenario: {e}", file=sys.stderr)
             return 2
+    if args.png is not None:
+        if args.name not in velocity_walks.SCENARIOS:
+            print(
+                "titan-daemon scenario: --png draws the map of sweep or the path of "
+                f"{', '.join(velocity_walks.SCENARIOS)}",
+                file=sys.stderr,
+            )
+            return 2
+        print(f"path: {velocity_walks.write_path_png(result, args.png)}", file=sys.stderr)
     if args.json:
         print(json.dumps(result))
     else:
@@ -236,7 +265,9 @@ def register(sub: Any) -> None:
         "the right feet, cycle 10 s, 0.01 m/s, 3D sway: Fig. 23, 24), push (two-leg support "
         "released from a tilt about the diagonal, every feedback method: Fig. 15-19; "
         "--duration is the observation time there), payload (flat-trot with 2 kg the "
-        "controller does not know), sweep (a map over speed, duty, cycle and step height).",
+        "controller does not know), speed-change (velocity commands 0.1 -> 0.3 -> 0.1 "
+        "m/s), turn (a 1 m circle left, then right), square (four sides and four quarter "
+        "turns in place), sweep (a map over speed, duty, cycle and step height).",
     )
     p.add_argument("name", choices=COMMANDS)
     p.add_argument(
@@ -279,6 +310,12 @@ def register(sub: Any) -> None:
         help="feedback settings walked at every point (default: none bc)",
     )
     g.add_argument("--workers", type=int, default=None, help="processes (default: the cores)")
-    g.add_argument("--png", default=None, metavar="FILE", help="write the map as PNG")
+    p.add_argument(
+        "--png",
+        default=None,
+        metavar="FILE",
+        help="write a PNG: sweep's map, or the walked and commanded path of speed-change, "
+        "turn and square",
+    )
     add_config_args(p)
     p.set_defaults(func=_cmd)

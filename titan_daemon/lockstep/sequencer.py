@@ -94,6 +94,12 @@ class LockstepDaemon:
         self._note_state()
         return out
 
+    def command(self, t: float, verb: str, args: dict[str, Any]) -> dict[str, Any]:
+        """Any operator command between ticks (ControlCore.handle_command)."""
+        out = self.core.handle_command(t, verb, args)
+        self._note_state()
+        return out
+
     def ready(self) -> bool:
         """Every joint answers and the sensors are fresh (the daemon's stand_on_start)."""
         core = self.core

@@ -66,6 +66,12 @@ TickObserver = Callable[[float, LockstepDaemon, Any], None]
 ObserverFor = Callable[[str, Config, str], "TickObserver | None"]
 
 
+# velocity(t) -> the velocity command at t seconds into the walk (vx_mps, wz_radps), sent
+# as an operator's teleop would, VELOCITY_RATE_HZ times a second (the dead-man holds).
+VelocityScript = Callable[[float], dict[str, float]]
+VELOCITY_RATE_HZ = 10.0
+
+
 async def run_walk(
     cfg: Config,
     *,
@@ -73,10 +79,13 @@ async def run_walk(
     name: str,
     progress: bool = False,
     observer: TickObserver | None = None,
+    velocity: VelocityScript | None = None,
 ) -> dict[str, Any]:
     """Enable, stand up, (walk for walk_s and stop,) hold (module doc); the JSON result.
-    Raises :class:`GaitRefused` before anything runs when the gait cannot be walked (the
-    daemon's own plan-time check, :func:`titan_daemon.runtime.planning.gait_verdict`)."""
+    With ``velocity`` the walk starts, changes and stops by velocity commands (zero at
+    walk_s) instead of ``mode walk`` / ``stop``. Raises :class:`GaitRefused` before
+    anything runs when the gait cannot be walked (the daemon's own plan-time check,
+    :func:`titan_daemon.runtime.planning.gait_verdict`)."""
     torque_check = None  # with gait.torque_check = report: the excess the walk runs with
     if walk_s is not None:
         why, torque_check = gait_verdict(cfg, gait_params(cfg))
@@ -89,6 +98,7 @@ async def run_walk(
         d = LockstepDaemon(cfg, rig)
         started = stopped = False
         next_print = 0.0
+        next_velocity = 0.0
         while True:
             t = rig.now()
             t_up = d.t_state.get(State.STANDING_UP)
@@ -96,6 +106,12 @@ async def run_walk(
             if t_up is None:
                 if not d.stand_when_ready(t) and t > READY_TIMEOUT_S:
                     raise RuntimeError(f"{name}: the robot is not ready to stand up: {d.faults}")
+            elif velocity is not None and walk_s is not None and t >= t_walk and not stopped:
+                if t >= next_velocity:
+                    next_velocity = t + 1.0 / VELOCITY_RATE_HZ
+                    stopped = t >= t_walk + walk_s
+                    v = {"vx_mps": 0.0, "wz_radps": 0.0} if stopped else velocity(t - t_walk)
+                    started = bool(d.command(t, "velocity", v).get("ok")) or started
             elif walk_s is not None and not started and t >= t_walk:
                 started = True
                 d.mode(t, "walk")

@@ -37,11 +37,25 @@ sensor (too old, frozen sequence counter, status bits), ``|roll|`` or ``|pitch|`
 damping with the reason, until ``mode reset``.
 
 Gait commands (``gait``) change the parameters of the NEXT walk start (speed, duty factor,
-cycle, attitude feedback); while walking they are stored and reported as pending (the
-controller has no way yet to change a walk at a cycle boundary). A gait that cannot be
-planned is refused. A walk is planned (~15 ms) on a copy of the standing controller; the
-service does that in a worker thread and swaps the copy in between ticks, so the control
-loop never stalls on it (``plan_walks_inline=False``).
+cycle, attitude feedback); while walking they are stored and reported as pending (speed
+and turning change while walking through ``velocity``; a new duty factor or cycle needs a
+new walk). A gait that cannot be planned is refused.
+
+Velocity commands (``velocity``: vx_mps, wz_radps; vy_mps only 0) set the walk's target.
+In ``standing`` a non-zero one starts a walk at vx; while walking, half a cycle before
+each cycle boundary the next segment of the walk's route (control/route.py) is decided:
+speed and commanded yaw rate move toward the target by at most ``gait.max_accel_mps2``
+and ``gait.max_yaw_accel_radps2`` times the cycle, and the planned yaw rate adds the
+heading correction ``gait.heading_gain_per_s`` times (commanded heading - measured yaw),
+bounded by ``gait.max_heading_correction_radps`` (every walk, so a straight walk stays
+straight). All zero stops the walk. Dead-man: a walk driven by velocity commands stops
+when none came for ``control.velocity_timeout_s``. The straight walk of a new speed is
+planned (~15 ms) like a walk: inline, or by the service off the loop
+(:attr:`ControlCore.steady_request`).
+
+A walk is planned (~15 ms) on a copy of the standing controller; the service does that
+in a worker thread and swaps the copy in between ticks, so the control loop never stalls
+on it (``plan_walks_inline=False``).
 """
 
 from __future__ import annotations
@@ -69,8 +83,9 @@ from titan_daemon.runtime.payloads import (
     rotation_rpy,
     telemetry_head,
 )
-from titan_daemon.runtime.planning import check_gait, gait_params, plan_walk
+from titan_daemon.runtime.planning import check_gait, gait_params, plan_speed, plan_walk
 from titan_daemon.runtime.statemachine import ACTIVE, State, StateMachine
+from titan_daemon.runtime.velocity import VelocityControl, wrap
 
 __all__ = [
     "COMMANDED",
@@ -170,6 +185,9 @@ class ControlCore:
         self.ik_faults = 0
         self.seq = 0
         self.started_walks = 0
+        self.velocity = VelocityControl(cfg)  # velocity commands (velocity.py)
+        self.steady_request: float | None = None  # a speed whose straight walk is needed
+        self._t_obs = 0.0
 
     # ------------------------------------------------------------------ helpers
 
@@ -237,7 +255,7 @@ class ControlCore:
             self._posture = None
             if source is not State.DISABLED:
                 self.need_disable = True
-            self.ctl.reset_stand(self.body_est[:2].copy())
+            self.ctl.reset_stand(self.body_est[:2].copy(), self._heading())
         elif target is State.DAMPING:
             self.need_enable = False
             self._posture = None
@@ -265,7 +283,11 @@ class ControlCore:
         if self.cfg.control.com_estimation:
             self.ctl.com_bias_m = self.com_bias_m
         self._walk_token += 1
-        self.walk_request = (self._walk_token, dict(self.gait))
+        params = dict(self.gait)
+        speed = self.velocity.walk_started()
+        if speed is not None:
+            params["speed_mps"] = speed
+        self.walk_request = (self._walk_token, params)
         if self.plan_walks_inline:
             token, clone, params, t_start = self.take_walk_request(t)
             try:
@@ -324,7 +346,7 @@ class ControlCore:
         feet0 = self.kin.fk(self.q)
         if self.yaw0 is None:
             self.yaw0 = self.yaw
-        self.ctl.reset_stand(self.body_est[:2].copy())
+        self.ctl.reset_stand(self.body_est[:2].copy(), self._heading())
         feet1 = self._stand_feet()
         # Feed-forward: the weight on four feet (J^T f along the way), plus a constant
         # correction so that it ends at exactly the controller's standing feed-forward.
@@ -373,6 +395,8 @@ class ControlCore:
             targets = self._rows(jt.q_rad, jt.qd_radps, jt.kp, jt.kd, jt.tau_ff_nm)
             if s is State.STOPPING and not self.ctl.walking:
                 self.sm.stopped(t)
+            elif s is State.WALKING and self.ctl.walking:
+                self._velocity_step(t)
         self.plan = plan
         self.targets = targets
         self._transitions(t)
@@ -454,6 +478,7 @@ class ControlCore:
             pitch_rate_radps=self.pitch_rate,
             attitude_valid=not self.sensors_stale,
         )
+        self._t_obs = t
         self._estimate()
         if (
             self._com is not None
@@ -516,6 +541,9 @@ class ControlCore:
         else:  # no plan: soles on the ground (z = 0), xy held
             fw = fb @ R.T  # soles relative to the body centre, world axes
             self.body_est = np.array([self.body_est[0], self.body_est[1], float(-fw[:, 2].mean())])
+        self.velocity.measure(
+            self._t_obs, float(self.body_est[0]), float(self.body_est[1]), self._heading()
+        )
         r, p = abs(self.roll), abs(self.pitch)
         if self.sm.state in COMMANDED:
             self.max_abs_roll = max(self.max_abs_roll, r)
@@ -527,6 +555,49 @@ class ControlCore:
             self._phi1_n += 1
         else:
             self.phi1 = self.phi1_rate = 0.0
+
+    def _heading(self) -> float:
+        """The measured heading in the controller's odometry frame (yaw since the first
+        stand-up), rad."""
+        return 0.0 if self.yaw0 is None else wrap(self.yaw - self.yaw0)
+
+    def _velocity_step(self, t: float) -> None:
+        """While walking: the dead-man, and the next segment of the route (velocity.py)."""
+        v = self.velocity
+        if v.timed_out(t):
+            log.warning(
+                "no velocity command for %.2f s (control.velocity_timeout_s = %g): stopping",
+                t - (v.t_cmd or t),
+                self.cfg.control.velocity_timeout_s,
+            )
+            self.sm.request(t, "stop")
+            self._transitions(t)
+            return
+        heading = self._heading() if self.yaw0 is not None and not self.sensors_stale else None
+        nxt = v.next_segment(t, self.ctl, heading)
+        if nxt is None:
+            return
+        speed, yaw_rate, commanded = nxt
+        if not self.ctl.has_steady(speed):
+            if not self.plan_walks_inline:
+                self.steady_request = speed  # the service plans it off the loop
+                return
+            self.install_steady(speed, plan_speed(self.ctl, self.walk_gait, speed))
+            if not self.ctl.has_steady(speed):
+                return
+        v.queued(self.ctl.queue_segment(t, speed, yaw_rate, commanded), commanded)
+
+    def install_steady(self, speed_mps: float, result: tuple[Any, str | None]) -> None:
+        """Keep the straight walk of a new speed :func:`plan_speed` returned (on the loop,
+        between ticks), or cap the walk's speed below it when it cannot be walked."""
+        if self.steady_request == speed_mps:
+            self.steady_request = None
+        steady, why = result
+        if why is not None:
+            self.velocity.limit_speed(speed_mps, why)
+            log.warning("velocity: %.3f m/s not walked: %s", speed_mps, why)
+        elif self.ctl.walking:
+            self.ctl.add_steady(speed_mps, steady)
 
     # ------------------------------------------------------------------ figures
 
@@ -560,7 +631,44 @@ class ControlCore:
             return out
         if verb == "gait":
             return self._gait_command(args)
+        if verb == "velocity":
+            return self._velocity_command(t, args)
         return {"ok": False, "error": f"unknown verb {verb!r}"}
+
+    def _velocity_command(self, t: float, args: dict[str, Any]) -> dict[str, Any]:
+        """``velocity`` (keys not given keep their last commanded value, 0 at first)."""
+        s = self.sm.state
+        if self.shutting_down:
+            return {"ok": False, "error": "the daemon is shutting down; velocity refused"}
+        if s not in (State.STANDING, State.WALKING):
+            return {
+                "ok": False,
+                "state": s.value,
+                "error": f"velocity needs standing or walking (state {s.value})",
+            }
+        v = self.velocity
+        out: dict[str, Any] = {"ok": True, "velocity": v.command(t, args)}
+        if s is State.STANDING:
+            if v.moving:
+                r = self.sm.request(t, "walk")
+                self._transitions(t)
+                out["applies"] = "starting a walk from standing" if r.ok else r.message
+                if not r.ok:
+                    out["ok"], out["error"] = False, r.message
+            else:
+                out["applies"] = "standing (zero velocity)"
+        elif not v.moving:
+            self.sm.request(t, "stop")
+            self._transitions(t)
+            out["applies"] = "stopping at the next four-leg support"
+        else:
+            v.take_over()
+            t_b = self.ctl.next_boundary(t)
+            out["applies"] = "at the next cycle boundary" + (
+                f" (t = {t_b:.3f} s), ramped by gait.max_accel_mps2" if t_b is not None else ""
+            )
+        out["state"] = self.sm.state.value
+        return out
 
     def _gait_command(self, args: dict[str, Any]) -> dict[str, Any]:
         new, error = self.gait_update(args)
@@ -618,6 +726,7 @@ class ControlCore:
             self.walk_gait if self.ctl.walking else self.gait,
             self.sway,
             self.sm.state in COMMANDED,
+            self.velocity.status(self.ctl.walking, self.ctl.walk_velocity),
         )
         return {"joints": joints, "attitude": attitude, "body": body, "gait": gait}
 

@@ -193,10 +193,12 @@ def gait_payload(
     gait: dict[str, Any],
     sway: str,
     powered: bool,
+    velocity: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
     """``gait``: the service state, the gait phase of the plan, the walk's parameters
     (``gait``: speed_mps, duty_factor, cycle_s, feedback); ``powered``: the joints hold
-    the robot (all four legs support when not walking)."""
+    the robot (all four legs support when not walking); ``velocity``: commanded and
+    measured velocity (``ControlCore.velocity_status``)."""
     gs = plan.gait if plan is not None else None
     if gs is not None and gs.walking:
         phase = 2 * gs.cycle + gs.half
@@ -220,4 +222,9 @@ def gait_payload(
         "feedback": gait["feedback"],
         "sway": sway,
         "mode": plan.mode if plan is not None else "none",
+        "velocity": velocity or {"commanded": None, "measured": dict.fromkeys(_VEL_KEYS)},
+        "yaw_planned_rad": plan.yaw_rad if plan is not None else 0.0,
     }
+
+
+_VEL_KEYS = ("vx_mps", "vy_mps", "wz_radps")

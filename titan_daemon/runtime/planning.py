@@ -29,6 +29,20 @@ def plan_walk(
     return ctl, params, start
 
 
+def plan_speed(
+    ctl: TrotController, params: dict[str, Any], speed_mps: float
+) -> tuple[Any, str | None]:
+    """The straight walk of the walking controller ``ctl`` at a new speed (a velocity
+    command) with ``params``, the walk's gait: (the plan for
+    :meth:`TrotController.add_steady`, None) or (None, why that speed cannot be walked:
+    :func:`check_gait`'s refusal). Pure and slow (~60 ms): the service runs it off the
+    loop."""
+    why = check_gait(ctl.cfg, {**params, "speed_mps": float(speed_mps)})
+    if why is not None:
+        return None, why
+    return ctl.build_steady(speed_mps), None
+
+
 def gait_params(cfg: Config) -> dict[str, Any]:
     """The gait parameters of the config, as ``gait`` commands and :func:`plan_walk`
     take them."""

@@ -54,6 +54,7 @@ def _obj(props: dict[str, Any], *, required: bool = True, nullable: bool = False
 _XYZ = _obj({"x": _NUM, "y": _NUM, "z": _NUM})
 _XY = _obj({"x": _NUM, "y": _NUM})
 _HEAD = {"t": _NUM, "seq": _INT, "schema": _STR}
+_VEL = {"vx_mps": _NUM, "vy_mps": _NUM, "wz_radps": _NUM}
 
 SCHEMAS: dict[str, dict[str, Any]] = {
     # 12 joints in config order (fl, fr, rl, rr x hip_yaw, hip_pitch, knee), model angles.
@@ -114,6 +115,15 @@ SCHEMAS: dict[str, dict[str, Any]] = {
             "swing_legs": _arr(_STR),
             "feedback": _STR,  # none | a | b | c | d | bc
             "sway": _STR,
+            # velocity commands: the target (null when none applies) and the measured
+            # velocity (body heading frame, low-passed; null before the first estimate)
+            "velocity": _obj(
+                {
+                    "commanded": _obj(_VEL, nullable=True),
+                    "measured": _obj({k: {"type": ["number", "null"]} for k in _VEL}),
+                }
+            ),
+            "yaw_planned_rad": _NUM,
         }
     ),
     "diagnostics": _obj(

@@ -79,7 +79,7 @@ from titan_daemon.config import SIM_CONFIG_PATH, Config, ConfigError
 from titan_daemon.control.attitude import make_feedback
 from titan_daemon.runtime.core import ControlCore
 from titan_daemon.runtime.payloads import DIAGNOSTIC_JOINT_KEYS
-from titan_daemon.runtime.planning import check_gait, plan_walk
+from titan_daemon.runtime.planning import check_gait, plan_speed, plan_walk
 from titan_daemon.runtime.statemachine import State
 from titan_daemon.runtime.streams import SCHEMA_VERSION
 from titan_daemon.runtime.supervisor import (
@@ -206,6 +206,7 @@ class Service:
         self._next_idle_gc = _IDLE_FULL_GC_S
         self._sim_x0: float | None = None
         self._walk_task: asyncio.Task | None = None
+        self._steady_task: asyncio.Task | None = None
 
     # ------------------------------------------------------------------ time
 
@@ -492,6 +493,8 @@ class Service:
                 targets = core.command(nxt - t0)
             if core.walk_request is not None and self._walk_task is None:
                 self._walk_task = loop.create_task(self._plan_walk(nxt - t0 + _WALK_LEAD_S))
+            if core.steady_request is not None and self._steady_task is None:
+                self._steady_task = loop.create_task(self._plan_steady(core.steady_request))
             self._unrecorded = self._emit(t, payloads, t_ns)
             self._diagnostics_step(loop.time(), nxt)
             if t >= self._next_idle_gc and core.state is State.DISABLED:
@@ -515,6 +518,20 @@ class Service:
             lead = t_start - self.now()
             if lead < 0:
                 log.warning("walk planning took %.0f ms longer than its lead", -lead * 1e3)
+
+    async def _plan_steady(self, speed_mps: float) -> None:
+        """Check and plan the straight walk of a new speed (a velocity command) in a worker
+        thread; keep it between ticks (the walk changes to it at a later cycle boundary)."""
+        core = self.core
+        try:
+            result = await asyncio.to_thread(plan_speed, core.ctl, core.walk_gait, speed_mps)
+        except ValueError as e:  # the walk ended meanwhile
+            log.info("speed %.3f m/s not planned: %s", speed_mps, e)
+            core.steady_request = None
+            return
+        finally:
+            self._steady_task = None
+        core.install_steady(speed_mps, result)
 
     def _bus_off(self) -> list[str]:
         out = []

@@ -1,0 +1,189 @@
+"""Velocity commands while walking, without I/O: the target, the dead-man, the next
+segment of the walk's route and the measured velocity (what :class:`ControlCore` asks
+each tick; it keeps the state machine).
+
+The walk follows a velocity target at its cycle boundaries (control/route.py): half a
+cycle before each boundary the next segment is decided: the forward speed and the
+commanded yaw rate move toward the target by at most ``gait.max_accel_mps2`` and
+``gait.max_yaw_accel_radps2`` times the cycle, and the planned yaw rate adds a heading
+correction, ``gait.heading_gain_per_s`` times (commanded heading - measured yaw) bounded
+by ``gait.max_heading_correction_radps``: the soles' slip turns a planned straight walk
+by a few degrees per metre, and the correction takes that out (on every walk, velocity
+commands or not). Half a cycle ahead: the legs that land after the boundary plan their
+footholds on the new route (trot.py's ``queue_segment``), and a command waits at most
+1.5 cycles before its segment begins.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+from titan_daemon.config import Config
+
+__all__ = ["VELOCITY_FILTER_S", "VELOCITY_KEYS", "VelocityControl", "wrap"]
+
+VELOCITY_FILTER_S = 0.5  # time constant of the measured velocity's low-pass (half a stride)
+VELOCITY_KEYS = ("vx_mps", "vy_mps", "wz_radps")
+
+
+def wrap(a: float) -> float:
+    """An angle into [-pi, pi)."""
+    return (a + math.pi) % (2.0 * math.pi) - math.pi
+
+
+class VelocityControl:
+    """The velocity target of the operator and the route decisions (module doc)."""
+
+    def __init__(self, cfg: Config) -> None:
+        self.cfg = cfg
+        self.target: dict[str, float] | None = None
+        self.t_cmd: float | None = None  # when the last velocity command came
+        self.walk_driven = False  # the current walk follows velocity commands
+        self.nominal_yaw_rate = 0.0  # the commanded part of the route's last yaw rate
+        self._decided: float | None = None  # the boundary whose segment is decided
+        self.measured: tuple[float, float, float] | None = None  # vx, vy, wz
+        self._prev: tuple[float, float, float, float] | None = None  # t, x, y, yaw
+        # the speed this walk found it cannot walk (planning.check_gait), and why
+        self.speed_limit: float | None = None
+        self.speed_limit_reason: str | None = None
+
+    # ---------------------------------------------------------------- commands
+
+    def command(self, t: float, args: dict[str, Any]) -> dict[str, float]:
+        """Take a velocity command (keys not given keep their last value, 0 at first);
+        returns the new target."""
+        target = dict(self.target or dict.fromkeys(VELOCITY_KEYS, 0.0))
+        target.update({k: float(v) for k, v in args.items() if k in VELOCITY_KEYS})
+        self.target = target
+        self.t_cmd = t
+        return dict(target)
+
+    @property
+    def moving(self) -> bool:
+        """The target asks the robot to walk."""
+        tg = self.target
+        return tg is not None and (tg["vx_mps"] > 0.0 or tg["wz_radps"] != 0.0)
+
+    def walk_started(self) -> float | None:
+        """A walk starts: the speed it starts at when velocity commands drive it (else
+        None: the gait's)."""
+        self.walk_driven = self.moving
+        self.nominal_yaw_rate = 0.0
+        self._decided = None
+        self.speed_limit = self.speed_limit_reason = None
+        return self.target["vx_mps"] if self.walk_driven and self.target else None
+
+    def limit_speed(self, speed_mps: float, why: str) -> None:
+        """This walk cannot walk at ``speed_mps`` (the actuators' torque, the joints'
+        range): it keeps below it until it stops."""
+        if self.speed_limit is None or speed_mps < self.speed_limit:
+            self.speed_limit, self.speed_limit_reason = speed_mps, why
+
+    def take_over(self) -> None:
+        """A walk started by ``mode walk`` follows velocity commands from now on."""
+        if not self.walk_driven:
+            self.walk_driven = True
+
+    def timed_out(self, t: float) -> bool:
+        """The dead-man: a walk driven by velocity commands had none for
+        ``control.velocity_timeout_s`` (0: never)."""
+        timeout = self.cfg.control.velocity_timeout_s
+        return (
+            self.walk_driven
+            and timeout > 0.0
+            and self.t_cmd is not None
+            and t - self.t_cmd > timeout
+        )
+
+    # ---------------------------------------------------------------- route
+
+    def next_segment(
+        self, t: float, ctl: Any, heading_rad: float | None
+    ) -> tuple[float, float, float] | None:
+        """The segment to queue now, as (speed m/s, planned yaw rate, commanded yaw
+        rate), or None (nothing to change, or not yet: the decision is made once per
+        cycle boundary, in the half cycle before it). ``ctl``: the TrotController;
+        ``heading_rad``: the measured heading (None: no correction)."""
+        t_b = ctl.next_boundary(t)
+        T = ctl.walk_cycle_s
+        current = ctl.walk_velocity
+        if t_b is None or T is None or current is None or t_b == self._decided:
+            return None
+        if t_b - t > T / 2.0:
+            return None
+        g = self.cfg.gait
+        V, wz = current
+        if self.walk_driven and self.target is not None:
+            V_goal, w_goal = self.target["vx_mps"], self.target["wz_radps"]
+        else:
+            V_goal, w_goal = V, 0.0
+        dv = g.max_accel_mps2 * T
+        dw = g.max_yaw_accel_radps2 * T
+        V_next = V + min(max(V_goal - V, -dv), dv)
+        if self.speed_limit is not None and V_next >= self.speed_limit - 1e-9:
+            V_next = min(V, V_next)  # it was found a step up from a speed that walks
+        w_nom = self.nominal_yaw_rate + min(max(w_goal - self.nominal_yaw_rate, -dw), dw)
+        corr = 0.0
+        if g.heading_gain_per_s > 0.0 and heading_rad is not None:
+            err = wrap(ctl.commanded_heading(t) - heading_rad)  # both now
+            lim = g.max_heading_correction_radps
+            corr = min(max(g.heading_gain_per_s * err, -lim), lim)
+        w_next = w_nom + corr
+        if abs(V_next - V) < 1e-9 and abs(w_next - wz) < 1e-4 and w_nom == self.nominal_yaw_rate:
+            self._decided = t_b
+            return None
+        return V_next, w_next, w_nom
+
+    def queued(self, t_b: float, commanded_yaw_rate: float) -> None:
+        """The segment of :meth:`next_segment` was queued, to begin at t_b."""
+        self.nominal_yaw_rate = commanded_yaw_rate
+        self._decided = t_b
+
+    # ---------------------------------------------------------------- measurement
+
+    def measure(self, t: float, x: float, y: float, heading_rad: float) -> None:
+        """Forward, lateral (body heading) and yaw rate from the leg odometry (x, y in the
+        odometry frame) and the measured heading, low-passed over VELOCITY_FILTER_S (a
+        trot's body speed swings within each step)."""
+        prev = self._prev
+        self._prev = (t, x, y, heading_rad)
+        if prev is None or t <= prev[0] or t - prev[0] > 0.1:
+            return
+        dt = t - prev[0]
+        c, sn = math.cos(heading_rad), math.sin(heading_rad)
+        vxw, vyw = (x - prev[1]) / dt, (y - prev[2]) / dt
+        raw = (c * vxw + sn * vyw, -sn * vxw + c * vyw, wrap(heading_rad - prev[3]) / dt)
+        m = self.measured
+        if m is None:
+            self.measured = raw
+            return
+        k = min(dt / VELOCITY_FILTER_S, 1.0)
+        self.measured = (
+            m[0] + k * (raw[0] - m[0]),
+            m[1] + k * (raw[1] - m[1]),
+            m[2] + k * (raw[2] - m[2]),
+        )
+
+    def status(self, walking: bool, walk_velocity: tuple[float, float] | None) -> dict[str, Any]:
+        """Commanded and measured velocity (the ``gait`` stream's ``velocity``)."""
+        commanded = None
+        if self.walk_driven and self.target is not None and walking:
+            commanded = dict(self.target)
+        elif walking:
+            commanded = {
+                "vx_mps": walk_velocity[0] if walk_velocity else 0.0,
+                "vy_mps": 0.0,
+                "wz_radps": 0.0,
+            }
+        m = self.measured
+        measured = (
+            {"vx_mps": m[0], "vy_mps": m[1], "wz_radps": m[2]}
+            if m is not None
+            else dict.fromkeys(VELOCITY_KEYS)
+        )
+        out: dict[str, Any] = {"commanded": commanded, "measured": measured}
+        if self.speed_limit is not None:
+            out["speed_limit_mps"] = self.speed_limit
+            out["speed_limit_reason"] = self.speed_limit_reason
+        return out
