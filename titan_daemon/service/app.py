@@ -630,6 +630,7 @@ class Service:
             "transitions": core.transitions_tail(),
             "gait": dict(core.gait),
             "walking": core.ctl.walking,
+            "velocity": core.velocity.status(core.ctl.walking, core.ctl.walk_velocity),
             "distance_m": core.distance_m,
             "body_estimated": core.body_est.tolist(),
             "joints_not_answering": [
