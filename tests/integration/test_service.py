@@ -235,8 +235,8 @@ def test_gait_parameters_apply_at_the_next_walk_start():
     core.command(t)
     assert core.walk_gait["speed_mps"] == 0.15 and core.walk_gait["cycle_s"] == 1.2
     r = core.handle_command(t, "gait", {"speed_mps": 0.05})
-    assert r["ok"] and "next walk start" in r["applies"]
-    assert core.walk_gait["speed_mps"] == 0.15  # the walk in progress keeps its speed
+    assert r["ok"] and "next cycle boundaries" in r["applies"]
+    assert core.walk_gait["speed_mps"] == 0.15  # the walk's start; the route changes speed
 
 
 def test_estop_damps_and_only_reset_leaves_damping():

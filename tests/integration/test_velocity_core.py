@@ -141,3 +141,18 @@ def test_the_heading_correction_takes_out_a_measured_heading_error():
     assert all(r < 0.0 for r in rates[1:])  # it turns right
     lim = core.cfg.gait.max_heading_correction_radps
     assert max(abs(r) for r in rates) <= lim + 1e-9
+
+
+def test_cmd_gait_while_walking_changes_the_speed_or_walks_on_with_a_new_cycle():
+    core, t = core_standing("gait.heading_gain_per_s=0")
+    core.handle_command(t, "mode", {"mode": "walk"})
+    t = drive(core, t, t + 2.0)
+    r = core.handle_command(t, "gait", {"speed_mps": 0.1})
+    assert r["ok"] and "cycle boundaries" in r["applies"] and core.state is State.WALKING
+    t = drive(core, t, t + 4.0)
+    assert core.ctl.walk_velocity[0] == pytest.approx(0.1)
+    r = core.handle_command(t, "gait", {"cycle_s": 0.8})
+    assert r["ok"] and "starts again" in r["applies"] and core.state is State.STOPPING
+    t = drive(core, t, t + 3.0)
+    assert core.state is State.WALKING and core.ctl.walk_cycle_s == 0.8
+    assert core.walk_gait["speed_mps"] == 0.1

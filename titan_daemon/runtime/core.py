@@ -36,10 +36,11 @@ sensor (too old, frozen sequence counter, status bits), ``|roll|`` or ``|pitch|`
 ``control.joint_limit_margin_rad``, and a bus-off on any channel each cause a fault:
 damping with the reason, until ``mode reset``.
 
-Gait commands (``gait``) change the parameters of the NEXT walk start (speed, duty factor,
-cycle, attitude feedback); while walking they are stored and reported as pending (speed
-and turning change while walking through ``velocity``; a new duty factor or cycle needs a
-new walk). A gait that cannot be planned is refused.
+Gait commands (``gait``: speed, duty factor, cycle, attitude feedback) set the parameters
+of the next walk; while walking a new speed applies at the next cycle boundaries (as a
+velocity command's would), and a new duty factor, cycle or feedback stops the walk at the
+next four-leg support and starts it again at once (a walk's gait schedule is planned
+whole). A gait that cannot be planned is refused.
 
 Velocity commands (``velocity``: vx_mps, wz_radps; vy_mps only 0) set the walk's target.
 In ``standing`` a non-zero one starts a walk at vx; while walking, half a cycle before
@@ -187,6 +188,7 @@ class ControlCore:
         self.started_walks = 0
         self.velocity = VelocityControl(cfg)  # velocity commands (velocity.py)
         self.steady_request: float | None = None  # a speed whose straight walk is needed
+        self._regait = False  # the walk stops for a new gait and walks on with it
         self._t_obs = 0.0
 
     # ------------------------------------------------------------------ helpers
@@ -244,6 +246,9 @@ class ControlCore:
             self._start_stand_up(t)
         elif target is State.WALKING and source is State.STANDING:
             self._start_walk(t)
+        elif target is State.STANDING and source is State.STOPPING and self._regait:
+            self._regait = False  # a new duty factor or cycle: walk on with it
+            self.sm.request(t, "walk")
         elif target is State.STOPPING:
             if self.ctl.walking:
                 rest = self.ctl.request_stop(t)
@@ -574,7 +579,7 @@ class ControlCore:
             self._transitions(t)
             return
         heading = self._heading() if self.yaw0 is not None and not self.sensors_stale else None
-        nxt = v.next_segment(t, self.ctl, heading)
+        nxt = v.next_segment(t, self.ctl, heading, self.gait["speed_mps"])
         if nxt is None:
             return
         speed, yaw_rate, commanded = nxt
@@ -630,7 +635,7 @@ class ControlCore:
                 out["error"] = r.message
             return out
         if verb == "gait":
-            return self._gait_command(args)
+            return self._gait_command(t, args)
         if verb == "velocity":
             return self._velocity_command(t, args)
         return {"ok": False, "error": f"unknown verb {verb!r}"}
@@ -670,13 +675,13 @@ class ControlCore:
         out["state"] = self.sm.state.value
         return out
 
-    def _gait_command(self, args: dict[str, Any]) -> dict[str, Any]:
+    def _gait_command(self, t: float, args: dict[str, Any]) -> dict[str, Any]:
         new, error = self.gait_update(args)
         if error is None:
             error = check_gait(self.cfg, new)
         if error is not None:
             return {"ok": False, "error": error}
-        return self.set_gait(new)
+        return self.set_gait(new, t)
 
     def gait_update(self, args: dict[str, Any]) -> tuple[dict[str, Any], str | None]:
         """The gait parameters a ``gait`` command asks for (merged with the current
@@ -686,16 +691,33 @@ class ControlCore:
         new.update({k: v for k, v in args.items() if k in (*_GAIT_KEYS, "feedback")})
         return new, None
 
-    def set_gait(self, params: dict[str, Any]) -> dict[str, Any]:
-        """Adopt checked gait parameters for the next walk start."""
+    def set_gait(self, params: dict[str, Any], t: float | None = None) -> dict[str, Any]:
+        """Adopt checked gait parameters. Standing: for the next walk. Walking (t given):
+        a new speed at the next cycle boundaries (as a velocity command would, within
+        gait.max_accel_mps2); a new duty factor, cycle or feedback by a new walk: the walk
+        stops at the next four-leg support and starts again at once (a walk's schedule is
+        planned whole)."""
+        old = self.walk_gait
         self.gait = dict(params)
-        walking = self.ctl.walking or self.sm.state is State.WALKING
-        return {
-            "ok": True,
-            "state": self.sm.state.value,
-            "gait": dict(params),
-            "applies": "at the next walk start (stop, then walk)" if walking else "next walk",
-        }
+        walking = self.sm.state is State.WALKING and self.ctl.walking
+        out = {"ok": True, "state": self.sm.state.value, "gait": dict(params)}
+        if not walking or t is None:
+            out["applies"] = "next walk"
+            return out
+        if any(params[k] != old[k] for k in ("duty_factor", "cycle_s", "feedback")):
+            self._regait = True
+            self.sm.request(t, "stop")
+            self._transitions(t)
+            out["applies"] = (
+                "now: the walk stops at the next four-leg support and starts again with "
+                "the new duty factor, cycle and feedback"
+            )
+        elif self.velocity.walk_driven:
+            out["applies"] = "next walk (this walk follows velocity commands)"
+        else:
+            out["applies"] = "at the next cycle boundaries, ramped by gait.max_accel_mps2"
+        out["state"] = self.sm.state.value
+        return out
 
     # ------------------------------------------------------------------ payloads
 

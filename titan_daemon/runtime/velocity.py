@@ -99,12 +99,13 @@ class VelocityControl:
     # ---------------------------------------------------------------- route
 
     def next_segment(
-        self, t: float, ctl: Any, heading_rad: float | None
+        self, t: float, ctl: Any, heading_rad: float | None, cruise_mps: float | None = None
     ) -> tuple[float, float, float] | None:
         """The segment to queue now, as (speed m/s, planned yaw rate, commanded yaw
         rate), or None (nothing to change, or not yet: the decision is made once per
         cycle boundary, in the half cycle before it). ``ctl``: the TrotController;
-        ``heading_rad``: the measured heading (None: no correction)."""
+        ``heading_rad``: the measured heading (None: no correction); ``cruise_mps``: the
+        speed of a walk not driven by velocity commands (``cmd gait``; None: keep it)."""
         t_b = ctl.next_boundary(t)
         T = ctl.walk_cycle_s
         current = ctl.walk_velocity
@@ -117,7 +118,7 @@ class VelocityControl:
         if self.walk_driven and self.target is not None:
             V_goal, w_goal = self.target["vx_mps"], self.target["wz_radps"]
         else:
-            V_goal, w_goal = V, 0.0
+            V_goal, w_goal = (V if cruise_mps is None else cruise_mps), 0.0
         dv = g.max_accel_mps2 * T
         dw = g.max_yaw_accel_radps2 * T
         V_next = V + min(max(V_goal - V, -dv), dv)

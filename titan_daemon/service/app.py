@@ -692,7 +692,11 @@ class Service:
                     new, error = self.core.gait_update(payload)
                     if error is None:
                         error = await asyncio.to_thread(check_gait, self.cfg, new)
-                    r = {"ok": False, "error": error} if error else self.core.set_gait(new)
+                    r = (
+                        {"ok": False, "error": error}
+                        if error
+                        else self.core.set_gait(new, self.now())
+                    )
                 else:
                     r = self.core.handle_command(self.now(), verb, payload)
             except Exception as e:
