@@ -234,13 +234,6 @@ def test_turn_stops_standing_at_the_turned_heading(turn):
     np.testing.assert_allclose(ctl.stand_body_m[:2], ctl.stand_feet_m[:, :2].mean(0), atol=1e-9)
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="post-sway coasts the heading to yaw_stop + yaw_rate*D/2 (trot.py _plan: y_rest) "
-    "while the feet stay on footholds turned by yaw_stop -+ yaw_rate*T/4: the stand's "
-    "heading is 0.15 rad past its footprint's at 0.3 rad/s, feet ~11 cm off the nominal "
-    "stance turned by stand_yaw_rad",
-)
 def test_turn_stops_on_the_nominal_stance_turned_by_the_stand_heading(turn):
     ctl = turn.ctl
     err, fit = _stance_error(ctl)
@@ -277,7 +270,14 @@ def test_targets_are_continuous_across_speed_changes_and_turns(name, straight, r
     # smoothstep blend allows (max s' = 15/8 per blend length)
     yaw, rate = r.arr("yaw_rad"), r.arr("yaw_rate_radps")
     assert np.abs(np.diff(yaw) - DT / 2 * (rate[1:] + rate[:-1])).max() < 1e-8
-    assert np.abs(np.diff(rate)).max() < DT * 15 / 8 * W / r.T * 1.01
+    walking = np.array([p.mode == "walk" for p in r.plans])
+    in_walk = walking[1:] & walking[:-1]
+    assert np.abs(np.diff(rate))[in_walk].max() < DT * 15 / 8 * W / r.T * 1.01
+    # the post-sway brings the turn to rest at the footprint's heading: a quintic over
+    # the transition, a yaw acceleration of about 8 W / D (a fraction of a N m of yaw
+    # torque for this body)
+    D = r.ctl.transition_s(r.T)
+    assert np.abs(np.diff(rate)).max() < DT * 10 * W / D
     # feet: per tick no more than the straight walk's swing moves (horizontally per
     # metre of stride, vertically as is); support feet not at all (test below)
     h0, v0 = _swing_motion_ratios(straight)
@@ -331,20 +331,8 @@ def test_support_feet_do_not_move_while_they_support(name, request):
     "name",
     [
         "straight",
-        pytest.param(
-            "turn",
-            marks=pytest.mark.xfail(
-                strict=True,
-                reason="queue_segment keeps a swinging leg's touch-down target on the old "
-                "route, but on landing _feet_walk recomputes the leg's foothold on the new "
-                "route: the sole's target jumps ~0.9 mm at the touch-down of the pair in "
-                "the air when the change was queued",
-            ),
-        ),
-        pytest.param(
-            "mixed",
-            marks=pytest.mark.xfail(strict=True, reason="the same touch-down jump"),
-        ),
+        "turn",
+        "mixed",
     ],
 )
 def test_a_foot_stands_where_its_swing_put_it_down(name, request):

@@ -37,11 +37,14 @@ def test_decided_once_per_boundary_in_the_half_cycle_before_it():
     v.command(0.0, {"vx_mps": 0.2})
     v.walk_started()
     ctl = FakeWalk()
-    assert v.next_segment(0.2, ctl, None) is None  # 0.8 s before the boundary: not yet
-    nxt = v.next_segment(0.6, ctl, None)
+    assert v.upcoming_speed(0.2, ctl) is None  # 0.8 s before the boundary: not yet
+    assert v.upcoming_speed(0.6, ctl) == pytest.approx(0.2)  # plan it from T/2 before
+    assert v.next_segment(0.6, ctl, None) is None  # decided only just before it
+    nxt = v.next_segment(0.97, ctl, None)
     assert nxt is not None
     v.queued(1.0, nxt[2])
-    assert v.next_segment(0.7, ctl, None) is None  # that boundary is decided
+    assert v.next_segment(0.98, ctl, None) is None  # that boundary is decided
+    assert v.upcoming_speed(0.98, ctl) is None
 
 
 @pytest.mark.parametrize("T", [0.6, 1.0, 2.0])
@@ -53,7 +56,7 @@ def test_speed_and_yaw_rate_steps_are_bounded_by_the_accelerations(T):
     ctl = FakeWalk(T=T, speed=0.0)
     speeds, rates = [0.0], [0.0]
     for k in range(1, 40):
-        t = (k - 0.25) * T  # inside the half cycle before boundary k
+        t = k * T - 0.02  # just before boundary k
         nxt = v.next_segment(t, ctl, None)
         if nxt is None:
             continue
@@ -74,16 +77,16 @@ def test_the_heading_correction_turns_toward_the_commanded_heading_and_is_bounde
     v.walk_started()  # a mode-walk walk: target = keep the speed, no turn
     ctl = FakeWalk(heading=0.0)
     # the robot is turned 0.04 rad left of the commanded heading: turn right at 0.02
-    speed, yaw_rate, commanded = v.next_segment(0.6, ctl, 0.04)
+    speed, yaw_rate, commanded = v.next_segment(0.97, ctl, 0.04)
     assert speed == 0.1 and commanded == 0.0
     assert yaw_rate == pytest.approx(-0.02)
     v2 = control("gait.heading_gain_per_s=0.5", "gait.max_heading_correction_radps=0.1")
     v2.walk_started()
-    assert v2.next_segment(0.6, ctl, -1.0)[1] == pytest.approx(0.1)  # bounded
+    assert v2.next_segment(0.97, ctl, -1.0)[1] == pytest.approx(0.1)  # bounded
     # no measurement (stale sensor): no correction and nothing to change
     v3 = control()
     v3.walk_started()
-    assert v3.next_segment(0.6, ctl, None) is None
+    assert v3.next_segment(0.97, ctl, None) is None
 
 
 def test_a_speed_found_unwalkable_is_not_asked_again():
@@ -91,9 +94,9 @@ def test_a_speed_found_unwalkable_is_not_asked_again():
     v.command(0.0, {"vx_mps": 0.3})
     v.walk_started()
     ctl = FakeWalk(speed=0.2)
-    assert v.next_segment(0.6, ctl, None)[0] == pytest.approx(0.3)
+    assert v.next_segment(0.97, ctl, None)[0] == pytest.approx(0.3)
     v.limit_speed(0.3, "fr_knee needs 18.7 N m")
-    assert v.next_segment(0.6, ctl, None) is None  # holds 0.2
+    assert v.next_segment(0.97, ctl, None) is None  # holds 0.2
     st = v.status(True, ctl.walk_velocity)
     assert st["speed_limit_mps"] == 0.3 and "fr_knee" in st["speed_limit_reason"]
     v.walk_started()  # a new walk tries again

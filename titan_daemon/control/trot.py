@@ -595,8 +595,9 @@ class TrotController:
         # the air keeps its target: it lands for a phase the change barely moves).
         gs = w.schedule.state(t)
         for i in range(4):
-            if gs.swing[i] is None:
-                w.holds[i] = None
+            held = w.holds[i]
+            if gs.swing[i] is None and held is not None:
+                w.holds[i] = (held[0], held[1], None)
         return t_b
 
     def request_stop(self, t: float) -> float:
@@ -760,9 +761,17 @@ class TrotController:
             # with the middle, not an edge, is immune to rounding at the edges).
             n = gs.cycle + (1 if swing[i] is None and in_cycle >= w.mid_swing[i] else 0)
             cached = w.holds[i]
-            if cached is None or cached[0] != n:  # the leg's footholds change per swing
-                lo, td = self._foothold(w, i, n), self._foothold(w, i, n + 1)
-                cached = w.holds[i] = (n, tuple(lo.tolist()), tuple(td.tolist()))
+            if cached is None or cached[0] != n or cached[2] is None:
+                # the footholds change per swing; the foot stands where its swing put it
+                # down (the route may have changed since that target was planned)
+                if cached is not None and cached[0] == n:
+                    lo = cached[1]  # a new route: only the next foothold is replanned
+                elif cached is not None and cached[0] == n - 1 and cached[2] is not None:
+                    lo = cached[2]
+                else:
+                    lo = tuple(self._foothold(w, i, n).tolist())
+                td = self._foothold(w, i, n + 1)
+                cached = w.holds[i] = (n, lo, tuple(td.tolist()))
             s = swing[i]
             if s is None:
                 feet[i] = cached[1]
@@ -869,7 +878,7 @@ class TrotController:
             # heading as the path at the stop (between the two pairs' phase headings).
             rest = np.array([feet[:, 0].mean(), feet[:, 1].mean(), self.height_m])
             y0, yr0, ya0 = w.post_yaw
-            y_rest = y0 + 0.5 * yr0 * D  # where the turn coasts to
+            y_rest = y0  # the footprint's heading: the pairs' phase headings are y0 -+ w T/4
             if t >= w.stop + D:
                 self._stand_body, self._stand_feet, self._walk = rest, feet, None
                 self._stand_yaw = y_rest

@@ -289,7 +289,8 @@ class ControlCore:
             self.ctl.com_bias_m = self.com_bias_m
         self._walk_token += 1
         params = dict(self.gait)
-        speed = self.velocity.walk_started()
+        T = float(params["cycle_s"])
+        speed = self.velocity.walk_started(self._heading(), t + self.ctl.transition_s(T) + T, T)
         if speed is not None:
             params["speed_mps"] = speed
         self.walk_request = (self._walk_token, params)
@@ -569,6 +570,7 @@ class ControlCore:
     def _velocity_step(self, t: float) -> None:
         """While walking: the dead-man, and the next segment of the route (velocity.py)."""
         v = self.velocity
+        v.advance(t)
         if v.timed_out(t):
             log.warning(
                 "no velocity command for %.2f s (control.velocity_timeout_s = %g): stopping",
@@ -579,18 +581,21 @@ class ControlCore:
             self._transitions(t)
             return
         heading = self._heading() if self.yaw0 is not None and not self.sensors_stale else None
-        nxt = v.next_segment(t, self.ctl, heading, self.gait["speed_mps"])
+        cruise = self.gait["speed_mps"]
+        ctl = self.ctl
+        want = v.upcoming_speed(t, ctl, cruise)
+        if want is not None and not ctl.has_steady(want) and want != self.steady_request:
+            if self.plan_walks_inline:
+                self.install_steady(want, plan_speed(ctl, self.walk_gait, want))
+            else:
+                self.steady_request = want  # the service plans it off the loop
+        nxt = v.next_segment(t, ctl, heading, cruise)
         if nxt is None:
             return
         speed, yaw_rate, commanded = nxt
-        if not self.ctl.has_steady(speed):
-            if not self.plan_walks_inline:
-                self.steady_request = speed  # the service plans it off the loop
-                return
-            self.install_steady(speed, plan_speed(self.ctl, self.walk_gait, speed))
-            if not self.ctl.has_steady(speed):
-                return
-        v.queued(self.ctl.queue_segment(t, speed, yaw_rate, commanded), commanded)
+        if not ctl.has_steady(speed):  # not planned in time, or not walkable
+            speed = ctl.walk_velocity[0]
+        v.queued(ctl.queue_segment(t, speed, yaw_rate, commanded), commanded)
 
     def install_steady(self, speed_mps: float, result: tuple[Any, str | None]) -> None:
         """Keep the straight walk of a new speed :func:`plan_speed` returned (on the loop,

@@ -9,9 +9,12 @@ commanded yaw rate move toward the target by at most ``gait.max_accel_mps2`` and
 correction, ``gait.heading_gain_per_s`` times (commanded heading - measured yaw) bounded
 by ``gait.max_heading_correction_radps``: the soles' slip turns a planned straight walk
 by a few degrees per metre, and the correction takes that out (on every walk, velocity
-commands or not). Half a cycle ahead: the legs that land after the boundary plan their
-footholds on the new route (trot.py's ``queue_segment``), and a command waits at most
-1.5 cycles before its segment begins.
+commands or not). The decision is made DECIDE_LEAD_S before the boundary, so a command
+waits at most a cycle before its segment begins; the straight walk of a new speed is
+planned from half a cycle before (:meth:`VelocityControl.upcoming_speed`), and when it is
+not ready in time only the yaw rate changes at that boundary. The legs that land after
+the boundary plan their footholds on the new route (trot.py's ``queue_segment``); a leg
+already in the air keeps its target, which the new route moves by about a millimetre.
 """
 
 from __future__ import annotations
@@ -25,6 +28,7 @@ __all__ = ["VELOCITY_FILTER_S", "VELOCITY_KEYS", "VelocityControl", "wrap"]
 
 VELOCITY_FILTER_S = 0.5  # time constant of the measured velocity's low-pass (half a stride)
 VELOCITY_KEYS = ("vx_mps", "vy_mps", "wz_radps")
+DECIDE_LEAD_S = 0.05  # a boundary's segment is decided this long before it (latency)
 
 
 def wrap(a: float) -> float:
@@ -44,6 +48,12 @@ class VelocityControl:
         self._decided: float | None = None  # the boundary whose segment is decided
         self.measured: tuple[float, float, float] | None = None  # vx, vy, wz
         self._prev: tuple[float, float, float, float] | None = None  # t, x, y, yaw
+        # the commanded heading: the measured one at the walk's start plus the integral of
+        # the commanded yaw rates since (advance); the heading correction steers to it
+        self.heading_target = 0.0
+        self._t_heading: float | None = None
+        self._delay_s = 0.0
+        self._wz_history: list[tuple[float, float]] = []  # (from t, target yaw rate)
         # the speed this walk found it cannot walk (planning.check_gait), and why
         self.speed_limit: float | None = None
         self.speed_limit_reason: str | None = None
@@ -55,6 +65,9 @@ class VelocityControl:
         returns the new target."""
         target = dict(self.target or dict.fromkeys(VELOCITY_KEYS, 0.0))
         target.update({k: float(v) for k, v in args.items() if k in VELOCITY_KEYS})
+        if not self._wz_history or self._wz_history[-1][1] != target["wz_radps"]:
+            self._wz_history.append((t, target["wz_radps"]))
+            del self._wz_history[:-16]
         self.target = target
         self.t_cmd = t
         return dict(target)
@@ -65,9 +78,16 @@ class VelocityControl:
         tg = self.target
         return tg is not None and (tg["vx_mps"] > 0.0 or tg["wz_radps"] != 0.0)
 
-    def walk_started(self) -> float | None:
-        """A walk starts: the speed it starts at when velocity commands drive it (else
-        None: the gait's)."""
+    def walk_started(
+        self, heading_rad: float = 0.0, turn_from: float = 0.0, delay_s: float = 0.0
+    ) -> float | None:
+        """A walk starts, heading ``heading_rad`` (measured); its route can first turn at
+        ``turn_from`` (its first cycle boundary) and follows a command about ``delay_s``
+        late (a cycle). Returns the speed it starts at when velocity commands drive it
+        (else None: the gait's)."""
+        self.heading_target = heading_rad
+        self._t_heading = turn_from
+        self._delay_s = delay_s
         self.walk_driven = self.moving
         self.nominal_yaw_rate = 0.0
         self._decided = None
@@ -103,15 +123,38 @@ class VelocityControl:
     ) -> tuple[float, float, float] | None:
         """The segment to queue now, as (speed m/s, planned yaw rate, commanded yaw
         rate), or None (nothing to change, or not yet: the decision is made once per
-        cycle boundary, in the half cycle before it). ``ctl``: the TrotController;
+        cycle boundary, DECIDE_LEAD_S before it). ``ctl``: the TrotController;
         ``heading_rad``: the measured heading (None: no correction); ``cruise_mps``: the
         speed of a walk not driven by velocity commands (``cmd gait``; None: keep it)."""
         t_b = ctl.next_boundary(t)
         T = ctl.walk_cycle_s
-        current = ctl.walk_velocity
-        if t_b is None or T is None or current is None or t_b == self._decided:
+        if t_b is None or T is None or t_b == self._decided:
             return None
-        if t_b - t > T / 2.0:
+        if t_b - t > min(DECIDE_LEAD_S, T / 2.0):
+            return None
+        return self._step(ctl, t_b, T, heading_rad, cruise_mps)
+
+    def upcoming_speed(self, t: float, ctl: Any, cruise_mps: float | None = None) -> float | None:
+        """The speed the next boundary's segment will likely ask for, from half a cycle
+        before it (so that its straight walk can be planned in time), or None."""
+        t_b = ctl.next_boundary(t)
+        T = ctl.walk_cycle_s
+        if t_b is None or T is None or t_b == self._decided or t_b - t > T / 2.0:
+            return None
+        nxt = self._step(ctl, t_b, T, None, cruise_mps, mark=False)
+        return None if nxt is None else nxt[0]
+
+    def _step(
+        self,
+        ctl: Any,
+        t_b: float,
+        T: float,
+        heading_rad: float | None,
+        cruise_mps: float | None,
+        mark: bool = True,
+    ) -> tuple[float, float, float] | None:
+        current = ctl.walk_velocity
+        if current is None:
             return None
         g = self.cfg.gait
         V, wz = current
@@ -127,14 +170,35 @@ class VelocityControl:
         w_nom = self.nominal_yaw_rate + min(max(w_goal - self.nominal_yaw_rate, -dw), dw)
         corr = 0.0
         if g.heading_gain_per_s > 0.0 and heading_rad is not None:
-            err = wrap(ctl.commanded_heading(t) - heading_rad)  # both now
+            err = wrap(self.heading_target - heading_rad)
             lim = g.max_heading_correction_radps
             corr = min(max(g.heading_gain_per_s * err, -lim), lim)
         w_next = w_nom + corr
         if abs(V_next - V) < 1e-9 and abs(w_next - wz) < 1e-4 and w_nom == self.nominal_yaw_rate:
-            self._decided = t_b
+            if mark:
+                self._decided = t_b
             return None
         return V_next, w_next, w_nom
+
+    def advance(self, t: float) -> None:
+        """Per tick while walking: the commanded heading integrates the target yaw rate
+        of a walk driven by velocity commands (0 otherwise) as the walk can follow it: a
+        cycle late (``delay_s``), from the walk's first cycle boundary. The walk changes
+        its yaw rate at cycle boundaries only, 0.5 to 1.5 cycles after a command: a quarter
+        turn of 5.24 s at 0.3 rad/s walks as 5 or 6 cycles, 4 deg short or 13 deg long;
+        steering to this integral takes that quantisation (and the soles' slip) out of the
+        heading, without turning on after the operator stopped turning."""
+        last = self._t_heading
+        if last is None or t <= last:
+            return
+        self._t_heading = t
+        if not self.walk_driven:
+            return
+        wz = 0.0
+        for t0, w in self._wz_history:
+            if t0 <= t - self._delay_s:
+                wz = w
+        self.heading_target += wz * (t - last)
 
     def queued(self, t_b: float, commanded_yaw_rate: float) -> None:
         """The segment of :meth:`next_segment` was queued, to begin at t_b."""
