@@ -4,6 +4,7 @@ controller."""
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import pytest
@@ -66,10 +67,10 @@ def test_speed_and_yaw_rate_steps_are_bounded_by_the_accelerations(T):
         rates.append(yaw_rate)
         v.queued(ctl.next_boundary(t), commanded)
         ctl.walk_velocity = (speed, yaw_rate)
-    steps = [b - a for a, b in zip(speeds, speeds[1:], strict=False)]
+    steps = [b - a for a, b in itertools.pairwise(speeds)]
     assert max(steps) <= 0.1 * T + 1e-12
     assert speeds[-1] == pytest.approx(0.3) and rates[-1] == pytest.approx(-0.3)
-    assert max(abs(b - a) for a, b in zip(rates, rates[1:], strict=False)) <= a_yaw * T + 1e-12
+    assert max(abs(b - a) for a, b in itertools.pairwise(rates)) <= a_yaw * T + 1e-12
 
 
 def test_the_heading_correction_turns_toward_the_commanded_heading_and_is_bounded():
