@@ -93,10 +93,10 @@ def test_a_turn_and_zero_velocity_stop_at_four_legs_with_the_turned_heading():
     yaw_walk = core.plan.yaw_rad
     # 8 s: pre-sway 1 s, the first cycle straight, the ramp: at least 4 s at 0.2 rad/s
     assert yaw_walk > 0.8
-    # the heading steered to: the commanded rate from the first cycle boundary (2 s in),
-    # a cycle late: 0.2 rad/s x 6 s
-    assert core.velocity.heading_target == pytest.approx(1.2, abs=0.002)  # ticks
-    assert yaw_walk == pytest.approx(1.2, abs=0.03)
+    # the heading steered to: the commanded rate a cycle late, 0.2 rad/s x 7 s; the walk
+    # turns from its first support phase (1 s in), its heading correction keeps it there
+    assert core.velocity.heading_target == pytest.approx(1.4, abs=0.002)  # ticks
+    assert yaw_walk == pytest.approx(1.4, abs=0.03)
     r = core.handle_command(t, "velocity", {"vx_mps": 0.0, "wz_radps": 0.0})
     assert r["ok"] and "stopping" in r["applies"] and core.state is State.STOPPING
     t = drive(core, t, t + 3.0)

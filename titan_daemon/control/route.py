@@ -266,11 +266,21 @@ class Route:
 
     @classmethod
     def start(
-        cls, t0: float, speed: float, plan: Any, base: float, x: float, y: float, yaw: float
+        cls,
+        t0: float,
+        speed: float,
+        plan: Any,
+        base: float,
+        x: float,
+        y: float,
+        yaw: float,
+        yaw_rate: float = 0.0,
     ) -> Route:
-        """A route whose first segment, straight at ``speed``, has its reference point at
-        (x, y) heading ``yaw`` at walk time t0."""
-        return cls([Segment(t0, speed, 0.0, plan, base, x0=x, y0=y, yaw0=yaw, heading0=yaw)])
+        """A route whose first segment, at ``speed`` turning at ``yaw_rate``, has its
+        reference point at (x, y) heading ``yaw`` at walk time t0."""
+        seg = Segment(t0, speed, yaw_rate, plan, base, x0=x, y0=y, yaw0=yaw)
+        seg.heading_rate, seg.heading0 = yaw_rate, yaw
+        return cls([seg])
 
     def append(
         self,

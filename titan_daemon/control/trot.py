@@ -372,10 +372,12 @@ class TrotController:
         duty_factor: float | None = None,
         cycle_s: float | None = None,
         sway: str | None = None,
+        yaw_rate_radps: float = 0.0,
     ) -> float:
-        """Plan a walk from the current stand at time t; returns the time the first
-        support phase begins (after the four-leg pre-sway). Raises ValueError when a
-        walk is already planned."""
+        """Plan a walk from the current stand at time t, turning at ``yaw_rate_radps``
+        from its first support phase (the pre-sway brings the body's yaw rate up to it);
+        returns the time the first support phase begins (after the four-leg pre-sway).
+        Raises ValueError when a walk is already planned."""
         if self._walk is not None:
             raise ValueError("already walking; stop first")
         g = self.cfg.gait
@@ -396,7 +398,9 @@ class TrotController:
         w = self._straight_walk(t, start, V, beta, T, kind, feet_s)
         w.holds = [None] * 4  # the table's footholds were the straight frame's
         xr = w.c0 - w.stroke / 2.0 - V * w.sway_delay  # the reference line at walk time 0
-        w.route = Route.start(0.0, V, w, 0.0, origin[0] + c * xr, origin[1] + sn * xr, yaw0)
+        w.route = Route.start(
+            0.0, V, w, 0.0, origin[0] + c * xr, origin[1] + sn * xr, yaw0, yaw_rate_radps
+        )
         w.feet0_world = self._stand_feet.copy()
         w.steady[_speed_key(V)] = w
         row = self._walk_state(w, 0.0)[6]
@@ -863,12 +867,18 @@ class TrotController:
                 t, "stand", self._stand_body, zero3, zero3, w.feet0_world, self.stand_offset, yaw0
             ), None
         D = self.transition_s(T)
-        if t < w.start:  # pre-sway from rest (the first segment is straight: no turn)
-            p1, v1, a1 = self._walk_state(w, 0.0)[:3]
+        if t < w.start:  # pre-sway from rest
+            p1, v1, a1, _, _, _, _, (y1, yr1, ya1) = self._walk_state(w, 0.0)
             s = (t - w.pre_start) / D
             p, v, a = quintic(self._stand_body, zero3, zero3, p1, v1, a1, D, t - w.pre_start)
             off = self.stand_offset + s * (w.start_offset - self.stand_offset)
-            return self._static_plan(t, "pre_sway", p, v, a, w.feet0_world, off, yaw0), None
+            yaw, yr = yaw0, 0.0
+            if yr1 != 0.0:  # a walk that turns from its start: its yaw rate from rest
+                yq, yrq, _ = quintic(
+                    np.array([yaw0]), 0.0, 0.0, np.array([y1]), yr1, ya1, D, t - w.pre_start
+                )
+                yaw, yr = float(yq[0]), float(yrq[0])
+            return self._static_plan(t, "pre_sway", p, v, a, w.feet0_world, off, yaw, yr), None
         if w.stop is not None and t >= w.stop:  # post-sway to rest, then stand
             p0, v0, a0 = w.post
             feet = np.array(

@@ -266,8 +266,8 @@ def register(sub: Any) -> None:
         "released from a tilt about the diagonal, every feedback method: Fig. 15-19; "
         "--duration is the observation time there), payload (flat-trot with 2 kg the "
         "controller does not know), speed-change (velocity commands 0.1 -> 0.3 -> 0.1 "
-        "m/s), turn (a 1 m circle left, then right), square (four sides and four quarter "
-        "turns in place), sweep (a map over speed, duty, cycle and step height).",
+        "m/s), turn (a 1 m circle left, then right), square (four quarter turns in place, "
+        "each followed by a 0.9 m side), sweep (a map over speed, duty, cycle and step height).",
     )
     p.add_argument("name", choices=COMMANDS)
     p.add_argument(

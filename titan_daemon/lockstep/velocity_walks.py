@@ -7,8 +7,8 @@ the daemon's per-tick logic on the lockstep rig.
   give, and the daemon would hold the walk below it).
 * ``turn``: a circle of radius TURN_RADIUS_M at TURN_SPEED_MPS, left for TURN_S, then
   right for TURN_S.
-* ``square``: four sides of SQUARE_SIDE_M at SQUARE_SPEED_MPS, each followed by a
-  quarter turn in place at SQUARE_YAW_RATE_RADPS.
+* ``square``: four quarter turns in place at SQUARE_YAW_RATE_RADPS, each followed by a
+  side of SQUARE_SIDE_M at SQUARE_SPEED_MPS.
 
 The figures, besides the walks' (:mod:`titan_daemon.lockstep.metrics`), from the plant's
 truth: the forward speed and the yaw rate over each past cycle (the body's displacement
@@ -63,10 +63,13 @@ def script(name: str) -> tuple[list[tuple[float, float, float]], float]:
     if name == "square":
         side_s = SQUARE_SIDE_M / SQUARE_SPEED_MPS
         turn_s = (math.pi / 2.0) / SQUARE_YAW_RATE_RADPS
+        # turn first: the zero that ends the script stops the walk within half a cycle,
+        # sooner than a turn's end reaches the walk (up to a cycle late): ending on a
+        # side, the stop shortens a side by centimetres instead of a turn by degrees
         out, t = [], 0.0
         for _ in range(4):
-            out.append((t, SQUARE_SPEED_MPS, 0.0))
-            out.append((t + side_s, 0.0, SQUARE_YAW_RATE_RADPS))
+            out.append((t, 0.0, SQUARE_YAW_RATE_RADPS))
+            out.append((t + turn_s, SQUARE_SPEED_MPS, 0.0))
             t += side_s + turn_s
         return out, t
     raise ValueError(f"unknown velocity scenario {name!r}; one of {', '.join(SCENARIOS)}")

@@ -290,9 +290,9 @@ class ControlCore:
         self._walk_token += 1
         params = dict(self.gait)
         T = float(params["cycle_s"])
-        speed = self.velocity.walk_started(self._heading(), t + self.ctl.transition_s(T) + T, T)
-        if speed is not None:
-            params["speed_mps"] = speed
+        start = self.velocity.walk_started(self._heading(), t, T)
+        if start is not None:  # a walk driven by velocity commands: their speed and turn
+            params["speed_mps"], params["yaw_rate_radps"] = start
         self.walk_request = (self._walk_token, params)
         if self.plan_walks_inline:
             token, clone, params, t_start = self.take_walk_request(t)

@@ -25,6 +25,7 @@ def plan_walk(
         speed_mps=params["speed_mps"],
         duty_factor=params["duty_factor"],
         cycle_s=params["cycle_s"],
+        yaw_rate_radps=params.get("yaw_rate_radps", 0.0),
     )
     return ctl, params, start
 

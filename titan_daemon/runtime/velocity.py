@@ -79,20 +79,26 @@ class VelocityControl:
         return tg is not None and (tg["vx_mps"] > 0.0 or tg["wz_radps"] != 0.0)
 
     def walk_started(
-        self, heading_rad: float = 0.0, turn_from: float = 0.0, delay_s: float = 0.0
-    ) -> float | None:
-        """A walk starts, heading ``heading_rad`` (measured); its route can first turn at
-        ``turn_from`` (its first cycle boundary) and follows a command about ``delay_s``
-        late (a cycle). Returns the speed it starts at when velocity commands drive it
-        (else None: the gait's)."""
+        self, heading_rad: float = 0.0, t: float = 0.0, delay_s: float = 0.0
+    ) -> tuple[float, float] | None:
+        """A walk starts at t, heading ``heading_rad`` (measured); it follows a command
+        about ``delay_s`` late (a cycle: the commanded heading integrates the target yaw
+        rate that late). Returns the (speed, yaw rate) it starts with when velocity
+        commands drive it (the walk turns from its first support phase: the pre-sway
+        brings the yaw rate up), else None (the gait's speed, straight)."""
         self.heading_target = heading_rad
-        self._t_heading = turn_from
+        self._t_heading = t
         self._delay_s = delay_s
         self.walk_driven = self.moving
-        self.nominal_yaw_rate = 0.0
         self._decided = None
         self.speed_limit = self.speed_limit_reason = None
-        return self.target["vx_mps"] if self.walk_driven and self.target else None
+        if not (self.walk_driven and self.target):
+            self.nominal_yaw_rate = 0.0
+            return None
+        # as a step at a cycle boundary: at most max_yaw_accel_radps2 times the cycle
+        lim = self.cfg.gait.max_yaw_accel_radps2 * delay_s
+        self.nominal_yaw_rate = min(max(self.target["wz_radps"], -lim), lim)
+        return self.target["vx_mps"], self.nominal_yaw_rate
 
     def limit_speed(self, speed_mps: float, why: str) -> None:
         """This walk cannot walk at ``speed_mps`` (the actuators' torque, the joints'
