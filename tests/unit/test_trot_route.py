@@ -388,3 +388,23 @@ def test_queue_segment_refusals_and_next_boundary_when_not_walking():
     assert ctl.next_boundary(start + 2.3) is None
     with pytest.raises(ValueError):
         ctl.queue_segment(start + 2.3, V0, 0.0)  # stopping
+
+
+def test_a_walk_that_turns_from_its_start_ramps_the_yaw_rate_over_its_first_cycle():
+    cfg = load_config(None, [])
+    ctl = TrotController(cfg)
+    w = 0.2
+    start = ctl.start_walk(0.0, speed_mps=0.1, yaw_rate_radps=w)
+    T = cfg.gait.cycle_s
+    plans = [ctl.plan(k * DT) for k in range(int((start + 3.0) / DT))]
+    yaw = np.array([p.yaw_rad for p in plans])
+    rate = np.array([p.yaw_rate_radps for p in plans])
+    t = DT * np.arange(len(plans))
+    assert np.all(yaw[t < start] == 0.0)  # the pre-sway does not turn
+    assert np.all(np.diff(yaw) >= -1e-12)  # then only forward
+    assert np.abs(np.diff(yaw) - DT / 2 * (rate[1:] + rate[:-1])).max() < 1e-7
+    assert np.abs(np.diff(rate)).max() < DT * 15 / 8 * w / T * 1.01  # the smoothstep
+    assert rate[t >= start + T] == pytest.approx(w)
+    # after the ramp: the turn of half a cycle less than the time since the start
+    k = int((start + 2.5) / DT)
+    assert yaw[k] == pytest.approx(w * (2.5 - T / 2), abs=1e-6)

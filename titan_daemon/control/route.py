@@ -275,11 +275,27 @@ class Route:
         y: float,
         yaw: float,
         yaw_rate: float = 0.0,
+        blend_s: float = 0.0,
     ) -> Route:
-        """A route whose first segment, at ``speed`` turning at ``yaw_rate``, has its
-        reference point at (x, y) heading ``yaw`` at walk time t0."""
-        seg = Segment(t0, speed, yaw_rate, plan, base, x0=x, y0=y, yaw0=yaw)
-        seg.heading_rate, seg.heading0 = yaw_rate, yaw
+        """A route whose first segment, at ``speed`` turning at ``yaw_rate`` (reached from
+        0 over ``blend_s``), has its reference point at (x, y) heading ``yaw`` at walk
+        time t0."""
+        seg = Segment(
+            t0,
+            speed,
+            yaw_rate,
+            plan,
+            base,
+            blend_s if yaw_rate != 0.0 else 0.0,
+            speed,
+            0.0,
+            x,
+            y,
+            yaw,
+            yaw_rate,
+            0.0,
+            yaw,
+        )
         return cls([seg])
 
     def append(

@@ -375,7 +375,7 @@ class TrotController:
         yaw_rate_radps: float = 0.0,
     ) -> float:
         """Plan a walk from the current stand at time t, turning at ``yaw_rate_radps``
-        from its first support phase (the pre-sway brings the body's yaw rate up to it);
+        (reached over its first cycle, like a segment's change: route.py);
         returns the time the first support phase begins (after the four-leg pre-sway).
         Raises ValueError when a walk is already planned."""
         if self._walk is not None:
@@ -399,7 +399,7 @@ class TrotController:
         w.holds = [None] * 4  # the table's footholds were the straight frame's
         xr = w.c0 - w.stroke / 2.0 - V * w.sway_delay  # the reference line at walk time 0
         w.route = Route.start(
-            0.0, V, w, 0.0, origin[0] + c * xr, origin[1] + sn * xr, yaw0, yaw_rate_radps
+            0.0, V, w, 0.0, origin[0] + c * xr, origin[1] + sn * xr, yaw0, yaw_rate_radps, T
         )
         w.feet0_world = self._stand_feet.copy()
         w.steady[_speed_key(V)] = w
@@ -867,18 +867,12 @@ class TrotController:
                 t, "stand", self._stand_body, zero3, zero3, w.feet0_world, self.stand_offset, yaw0
             ), None
         D = self.transition_s(T)
-        if t < w.start:  # pre-sway from rest
-            p1, v1, a1, _, _, _, _, (y1, yr1, ya1) = self._walk_state(w, 0.0)
+        if t < w.start:  # pre-sway from rest (a turn begins with the walk, over a cycle)
+            p1, v1, a1 = self._walk_state(w, 0.0)[:3]
             s = (t - w.pre_start) / D
             p, v, a = quintic(self._stand_body, zero3, zero3, p1, v1, a1, D, t - w.pre_start)
             off = self.stand_offset + s * (w.start_offset - self.stand_offset)
-            yaw, yr = yaw0, 0.0
-            if yr1 != 0.0:  # a walk that turns from its start: its yaw rate from rest
-                yq, yrq, _ = quintic(
-                    np.array([yaw0]), 0.0, 0.0, np.array([y1]), yr1, ya1, D, t - w.pre_start
-                )
-                yaw, yr = float(yq[0]), float(yrq[0])
-            return self._static_plan(t, "pre_sway", p, v, a, w.feet0_world, off, yaw, yr), None
+            return self._static_plan(t, "pre_sway", p, v, a, w.feet0_world, off, yaw0), None
         if w.stop is not None and t >= w.stop:  # post-sway to rest, then stand
             p0, v0, a0 = w.post
             feet = np.array(
