@@ -33,19 +33,20 @@ def control(*sets):
     return VelocityControl(load_config(None, list(sets)))
 
 
-def test_decided_once_per_boundary_in_the_half_cycle_before_it():
-    v = control("gait.heading_gain_per_s=0")
-    v.command(0.0, {"vx_mps": 0.2})
+def test_decided_once_per_boundary_just_before_it_and_planned_ahead():
+    v = control("gait.heading_gain_per_s=0", "gait.max_accel_mps2=0.1")
+    v.command(0.0, {"vx_mps": 0.35})
     v.walk_started()
     ctl = FakeWalk()
-    assert v.upcoming_speed(0.2, ctl) is None  # 0.8 s before the boundary: not yet
-    assert v.upcoming_speed(0.6, ctl) == pytest.approx(0.2)  # plan it from T/2 before
-    assert v.next_segment(0.6, ctl, None) is None  # decided only just before it
+    # the straight walks of the next steps are asked for at once, at most three
+    assert v.upcoming_speeds(ctl) == pytest.approx([0.2, 0.3, 0.35])
+    assert v.next_segment(0.6, ctl, None) is None  # decided only just before the boundary
     nxt = v.next_segment(0.97, ctl, None)
-    assert nxt is not None
+    assert nxt is not None and nxt[0] == pytest.approx(0.2)
     v.queued(1.0, nxt[2])
     assert v.next_segment(0.98, ctl, None) is None  # that boundary is decided
-    assert v.upcoming_speed(0.98, ctl) is None
+    v.limit_speed(0.3, "too much knee torque")
+    assert v.upcoming_speeds(ctl) == pytest.approx([0.2])
 
 
 @pytest.mark.parametrize("T", [0.6, 1.0, 2.0])

@@ -51,7 +51,7 @@ heading correction ``gait.heading_gain_per_s`` times (commanded heading - measur
 bounded by ``gait.max_heading_correction_radps`` (every walk, so a straight walk stays
 straight). All zero stops the walk. Dead-man: a walk driven by velocity commands stops
 when none came for ``control.velocity_timeout_s``. The straight walk of a new speed is
-planned (~15 ms) like a walk: inline, or by the service off the loop
+checked and planned (~0.15 s) like a walk: inline, or by the service off the loop
 (:attr:`ControlCore.steady_request`).
 
 A walk is planned (~15 ms) on a copy of the standing controller; the service does that
@@ -583,12 +583,15 @@ class ControlCore:
         heading = self._heading() if self.yaw0 is not None and not self.sensors_stale else None
         cruise = self.gait["speed_mps"]
         ctl = self.ctl
-        want = v.upcoming_speed(t, ctl, cruise)
-        if want is not None and not ctl.has_steady(want) and want != self.steady_request:
-            if self.plan_walks_inline:
-                self.install_steady(want, plan_speed(ctl, self.walk_gait, want))
-            else:
-                self.steady_request = want  # the service plans it off the loop
+        if self.steady_request is None:  # one plan at a time, the nearest first
+            for want in v.upcoming_speeds(ctl, cruise):
+                if ctl.has_steady(want) or want == v.speed_limit:
+                    continue
+                if self.plan_walks_inline:
+                    self.install_steady(want, plan_speed(ctl, self.walk_gait, want))
+                else:
+                    self.steady_request = want  # the service plans it off the loop
+                break
         nxt = v.next_segment(t, ctl, heading, cruise)
         if nxt is None:
             return
@@ -750,12 +753,20 @@ class ControlCore:
             head,
             self.sm.state.value,
             self.plan,
-            self.walk_gait if self.ctl.walking else self.gait,
+            self._gait_shown(),
             self.sway,
             self.sm.state in COMMANDED,
             self.velocity.status(self.ctl.walking, self.ctl.walk_velocity),
         )
         return {"joints": joints, "attitude": attitude, "body": body, "gait": gait}
+
+    def _gait_shown(self) -> dict[str, Any]:
+        """The gait of the telemetry: the walk's (its speed where its route goes now), or
+        the next walk's."""
+        if not self.ctl.walking:
+            return self.gait
+        wv = self.ctl.walk_velocity
+        return self.walk_gait if wv is None else {**self.walk_gait, "speed_mps": wv[0]}
 
     def transitions_tail(self, n: int = 8) -> list[dict[str, Any]]:
         return [

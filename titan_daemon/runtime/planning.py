@@ -36,7 +36,7 @@ def plan_speed(
     """The straight walk of the walking controller ``ctl`` at a new speed (a velocity
     command) with ``params``, the walk's gait: (the plan for
     :meth:`TrotController.add_steady`, None) or (None, why that speed cannot be walked:
-    :func:`check_gait`'s refusal). Pure and slow (~60 ms): the service runs it off the
+    :func:`check_gait`'s refusal). Pure and slow (~0.15 s): the service runs it off the
     loop."""
     why = check_gait(ctl.cfg, {**params, "speed_mps": float(speed_mps)})
     if why is not None:

@@ -11,7 +11,7 @@ by ``gait.max_heading_correction_radps``: the soles' slip turns a planned straig
 by a few degrees per metre, and the correction takes that out (on every walk, velocity
 commands or not). The decision is made DECIDE_LEAD_S before the boundary, so a command
 waits at most a cycle before its segment begins; the straight walk of a new speed is
-planned from half a cycle before (:meth:`VelocityControl.upcoming_speed`), and when it is
+planned as soon as the target changes (:meth:`VelocityControl.upcoming_speeds`); when it is
 not ready in time only the yaw rate changes at that boundary. The legs that land after
 the boundary plan their footholds on the new route (trot.py's ``queue_segment``); a leg
 already in the air keeps its target, which the new route moves by about a millimetre.
@@ -140,15 +140,29 @@ class VelocityControl:
             return None
         return self._step(ctl, t_b, T, heading_rad, cruise_mps)
 
-    def upcoming_speed(self, t: float, ctl: Any, cruise_mps: float | None = None) -> float | None:
-        """The speed the next boundary's segment will likely ask for, from half a cycle
-        before it (so that its straight walk can be planned in time), or None."""
-        t_b = ctl.next_boundary(t)
+    def upcoming_speeds(self, ctl: Any, cruise_mps: float | None = None) -> list[float]:
+        """The speeds the walk's next segments will ask for on the way to the target (at
+        most three steps of ``gait.max_accel_mps2`` times the cycle): planning their
+        straight walks (~0.1 s alone, up to seconds on a busy machine) starts as soon as
+        the target changes, so that each is ready at its boundary."""
+        current = ctl.walk_velocity
         T = ctl.walk_cycle_s
-        if t_b is None or T is None or t_b == self._decided or t_b - t > T / 2.0:
-            return None
-        nxt = self._step(ctl, t_b, T, None, cruise_mps, mark=False)
-        return None if nxt is None else nxt[0]
+        if current is None or T is None:
+            return []
+        if self.walk_driven and self.target is not None:
+            goal = self.target["vx_mps"]
+        else:
+            goal = current[0] if cruise_mps is None else cruise_mps
+        if self.speed_limit is not None:
+            goal = min(goal, self.speed_limit)
+        dv = self.cfg.gait.max_accel_mps2 * T
+        out, V = [], current[0]
+        while len(out) < 3 and abs(goal - V) > 1e-9:
+            V += min(max(goal - V, -dv), dv)
+            if self.speed_limit is not None and self.speed_limit - 1e-9 <= V:
+                break
+            out.append(V)
+        return out
 
     def _step(
         self,
@@ -254,7 +268,7 @@ class VelocityControl:
             else dict.fromkeys(VELOCITY_KEYS)
         )
         out: dict[str, Any] = {"commanded": commanded, "measured": measured}
-        if self.speed_limit is not None:
+        if self.speed_limit is not None and walking:
             out["speed_limit_mps"] = self.speed_limit
             out["speed_limit_reason"] = self.speed_limit_reason
         return out
