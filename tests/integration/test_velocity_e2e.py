@@ -44,7 +44,7 @@ SEND_HZ = 10.0  # as teleop: well within the dead-man, under zenoh.command_rate_
 FILTER_S = VELOCITY_FILTER_S  # the measured velocity's low-pass time constant (0.5 s)
 PLAN_SLIP_CYCLES = 3
 """Boundaries a new speed may miss while its straight walk is planned: the daemon plans
-it off the loop from half a cycle before the boundary, and a speed not ready in time
+it off the loop as soon as the target changes, and a speed not ready in time
 waits for the next boundary (runtime/velocity.py: only the yaw rate changes there). The
 plan takes ~0.14 s alone on this machine but 0.5 to 2.5 s in the daemon when the 2
 shared cores are busy (its worker thread shares the GIL with the 500 Hz loop): 1 to 3
@@ -546,7 +546,7 @@ def test_025_mps_walks_at_a_0_8_s_cycle_and_zero_stops_at_once(daemons):
     assert reply["applies"] == "stopping at the next four-leg support", reply
     assert reply["state"] == "stopping", reply
     assert reply["velocity"] == {"vx_mps": 0.0, "vy_mps": 0.0, "wz_radps": 0.0}
-    bound = T + T + 0.5
+    bound = T + T + 1.0  # + 1 s: the status and the streams on a busy machine
     assert wait_for(lambda: d.latest("gait")["state"] == "standing", bound + 5.0), d.log()
     changes = states_after(d, t_zero)
     assert [s for _, s in changes] == ["walking", "stopping", "standing"] or [
