@@ -24,36 +24,24 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import socket
 import subprocess
 import sys
 import tempfile
 
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+from tests.support.daemon import free_port, run_sim_command
 
 
 def run(seconds: float, *overrides: str) -> dict:
     with tempfile.TemporaryDirectory() as tmp:
-        cmd = [
-            sys.executable,
-            "-m",
-            "titan_daemon.cli",
-            "run",
-            "--sim",
+        cmd = run_sim_command(
+            free_port(),
+            tmp,
             "--duration",
             str(seconds),
             "--json",
             "--set",
-            f'zenoh.listen=["tcp/127.0.0.1:{free_port()}"]',
-            "--set",
-            f"recorder.dir={tmp}",
-            "--set",
             "service.status_interval_s=0",
-        ]
+        )
         for o in overrides:
             cmd += ["--set", o]
         r = subprocess.run(

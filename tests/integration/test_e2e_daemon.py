@@ -1,4 +1,5 @@
-"""``titan-daemon run --sim`` as a real process, watched from a Zenoh client written here.
+"""``titan-daemon run --sim`` as a real process, watched from a Zenoh client
+(:class:`tests.support.daemon.Daemon`).
 
 Loopback only: the daemon listens on tcp/127.0.0.1:<free port>, multicast scouting off
 (the built-in session config), and the test's session is a client of that endpoint.
@@ -10,175 +11,26 @@ from __future__ import annotations
 import contextlib
 import json
 import os
-import signal
 import socket
 import subprocess
 import sys
-import threading
 import time
-from collections import defaultdict
 from pathlib import Path
 
 import pytest
-import zenoh
 
+from tests.support.daemon import MAX_MISSED, Daemons, free_port, run_sim_command, wait_for
 from titan_daemon.runtime.streams import STREAMS
-from titan_daemon.telemetry.session import KeySpace, client_config
 
 pytestmark = [pytest.mark.slow]
 
-KEYS = KeySpace("titan8")
 RATE_HZ = 100.0  # zenoh.telemetry_rate_hz (default)
-MAX_MISSED = 50  # control.max_missed_replies of these runs (100 ms at 500 Hz)
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def wait_for(pred, timeout: float, step: float = 0.05):
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        v = pred()
-        if v:
-            return v
-        time.sleep(step)
-    return pred()
-
-
-class Daemon:
-    """One ``titan-daemon run --sim`` process and a Zenoh client watching it."""
-
-    def __init__(self, tmp: Path, *args: str, notify: str | None = None) -> None:
-        self.port = free_port()
-        self.dir = tmp / "recordings"
-        env = dict(os.environ)
-        env.pop("NOTIFY_SOCKET", None)
-        if notify:
-            env["NOTIFY_SOCKET"] = notify
-        cmd = [
-            sys.executable,
-            "-m",
-            "titan_daemon.cli",
-            "run",
-            "--sim",
-            "--set",
-            f'zenoh.listen=["tcp/127.0.0.1:{self.port}"]',
-            "--set",
-            f"recorder.dir={self.dir}",
-            "--set",
-            "service.status_interval_s=0",
-            "--set",
-            "service.lock_memory=false",
-            "--set",
-            "control.stand_up_s=1.0",
-            "--set",
-            "control.sit_down_s=1.0",
-            # a busy CI machine delays the simulator process: generous fault thresholds
-            # (the reasons under test do not depend on them, only how soon they come)
-            "--set",
-            f"control.max_missed_replies={MAX_MISSED}",
-            "--set",
-            "sensors.stale_after_s=0.1",
-            *args,
-        ]
-        self.stderr = open(tmp / "daemon.err", "w+")  # noqa: SIM115 - closed in close()
-        self.proc = subprocess.Popen(
-            cmd, stdout=subprocess.PIPE, stderr=self.stderr, text=True, env=env, cwd=tmp
-        )
-        self.samples: dict[str, list[tuple[float, dict]]] = defaultdict(list)
-        self._lock = threading.Lock()
-        self.session = self._connect()
-        self.sub = self.session.declare_subscriber(KEYS.telemetry_all, self._on_sample)
-
-    def _connect(self) -> zenoh.Session:
-        end = time.monotonic() + 30
-        while True:
-            if self.proc.poll() is not None:
-                raise AssertionError(f"daemon exited {self.proc.returncode}: {self.log()}")
-            try:
-                return zenoh.open(client_config(f"tcp/127.0.0.1:{self.port}"))
-            except zenoh.ZError:
-                if time.monotonic() > end:
-                    raise
-                time.sleep(0.2)
-
-    def _on_sample(self, s: zenoh.Sample) -> None:  # zenoh thread
-        stream = str(s.key_expr).rsplit("/", 1)[-1]
-        d = json.loads(s.payload.to_bytes())
-        with self._lock:
-            self.samples[stream].append((time.monotonic(), d))
-
-    def latest(self, stream: str) -> dict | None:
-        with self._lock:
-            return self.samples[stream][-1][1] if self.samples[stream] else None
-
-    def count_since(self, stream: str, t: float) -> int:
-        with self._lock:
-            return sum(1 for tr, _ in self.samples[stream] if tr >= t)
-
-    def query(self, key: str, payload: str | None = None) -> tuple[str, dict]:
-        kw = {"timeout": 5.0}
-        if payload is not None:
-            kw["payload"] = payload
-        replies = list(self.session.get(key, **kw))
-        assert len(replies) == 1, f"{len(replies)} replies from {key}"
-        r = replies[0]
-        if r.ok is not None:
-            return "ok", json.loads(r.ok.payload.to_string())
-        return "err", json.loads(r.err.payload.to_string())
-
-    def status(self) -> dict:
-        return self.query(KEYS.status)[1]
-
-    def command(self, verb: str, payload: dict | str) -> tuple[str, dict]:
-        text = payload if isinstance(payload, str) else json.dumps(payload)
-        return self.query(KEYS.cmd(verb), text)
-
-    def wait_state(self, state: str, timeout: float) -> dict:
-        st = wait_for(lambda: (s := self.status())["state"] == state and s, timeout, 0.1)
-        assert st, f"not {state} within {timeout} s: {self.status()}\n{self.log()}"
-        return st
-
-    def stop(self, sig: int = signal.SIGTERM, timeout: float = 30.0) -> tuple[int, str]:
-        self.proc.send_signal(sig)
-        out, _ = self.proc.communicate(timeout=timeout)
-        return self.proc.returncode, out
-
-    def log(self) -> str:
-        self.stderr.flush()
-        self.stderr.seek(0)
-        return self.stderr.read()[-4000:]
-
-    def close(self) -> None:
-        with contextlib.suppress(Exception):
-            self.sub.undeclare()
-            self.session.close()
-        if self.proc.poll() is None:
-            self.proc.send_signal(signal.SIGTERM)
-            try:
-                self.proc.wait(15)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait(5)
-        self.stderr.close()
 
 
 @pytest.fixture
 def daemons(tmp_path):
-    made: list[Daemon] = []
-
-    def start(*args: str, notify: str | None = None, sub: str = "d") -> Daemon:
-        d = tmp_path / f"{sub}{len(made)}"
-        d.mkdir()
-        made.append(Daemon(d, *args, notify=notify))
-        return made[-1]
-
-    yield start
-    for d in made:
-        d.close()
+    with Daemons(tmp_path) as start:
+        yield start
 
 
 class FakeSystemd:
@@ -349,12 +201,9 @@ def test_stand_on_start_gives_up_after_its_timeout_when_a_joint_never_answers(
     tmp_path, timeout_s, gives_up
 ):
     r = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "titan_daemon.cli",
-            "run",
-            "--sim",
+        run_sim_command(
+            free_port(),
+            tmp_path,
             "--duration",
             "2",
             "--json",
@@ -362,11 +211,7 @@ def test_stand_on_start_gives_up_after_its_timeout_when_a_joint_never_answers(
             "fl_knee:silent=true",
             "--set",
             f"service.stand_on_start_timeout_s={timeout_s}",
-            "--set",
-            f'zenoh.listen=["tcp/127.0.0.1:{free_port()}"]',
-            "--set",
-            f"recorder.dir={tmp_path}",
-        ],
+        ),
         capture_output=True,
         text=True,
         timeout=80,

@@ -8,13 +8,11 @@ import io
 import json
 import math
 import shutil
-import socket
-import threading
-import time
 from pathlib import Path
 
 import pytest
 
+from tests.support.daemon import free_endpoint, stand_in_server
 from titan_daemon.cli import main as cli_main
 from titan_daemon.config import ZenohConfig
 from titan_daemon.runtime.streams import STREAMS, example_payload
@@ -24,12 +22,6 @@ from titan_daemon.telemetry.server import TelemetryServer
 
 ROOT = Path(__file__).resolve().parents[2]
 ZDIR = ROOT / "configs" / "zenoh"
-
-
-def free_endpoint() -> str:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return f"tcp/127.0.0.1:{s.getsockname()[1]}"
 
 
 def run(argv: list[str]) -> int:
@@ -263,28 +255,10 @@ class Handler:
 @pytest.fixture
 def daemon():
     """A server with a handler and a thread publishing at 500 Hz, like the control loop."""
-    ep = free_endpoint()
     handler = Handler()
-    srv = TelemetryServer(ZenohConfig(listen=(ep,)), "t1", handler=handler)
-    srv.open()
-    srv.set_status({"state": "standing", "reason": "cmd stand"})
-    stop = threading.Event()
-
-    def loop():
-        i = 0
-        while not stop.is_set():
-            srv.publish(sample_tick(t=i * 0.002, seq=i))
-            i += 1
-            time.sleep(0.002)
-
-    t = threading.Thread(target=loop, daemon=True)
-    t.start()
-    try:
+    status = {"state": "standing", "reason": "cmd stand"}
+    with stand_in_server(handler, status, lambda i: sample_tick(t=i * 0.002, seq=i), 0.002) as ep:
         yield ep, handler
-    finally:
-        stop.set()
-        t.join(timeout=2)
-        srv.close()
 
 
 @pytest.mark.timeout(15)

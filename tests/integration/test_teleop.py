@@ -9,7 +9,6 @@ import io
 import itertools
 import json
 import os
-import socket
 import sys
 import termios
 import threading
@@ -17,19 +16,13 @@ import time
 
 import pytest
 
-from titan_daemon.config import ZenohConfig
+from tests.support.daemon import stand_in_server
 from titan_daemon.runtime.streams import example_payload
 from titan_daemon.telemetry import teleop as tp
 from titan_daemon.telemetry.commands import CommandLimits
 from titan_daemon.telemetry.server import TelemetryServer
 from titan_daemon.telemetry.session import KeySpace, client_config
 from titan_daemon.telemetry.teleop import ZERO, Teleop, ZenohTransport
-
-
-def free_endpoint() -> str:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return f"tcp/127.0.0.1:{s.getsockname()[1]}"
 
 
 class Handler:
@@ -53,34 +46,19 @@ class Handler:
 @pytest.fixture
 def daemon():
     """A server with a handler, publishing a gait stream that has the velocity object."""
-    ep = free_endpoint()
     handler = Handler()
-    srv = TelemetryServer(ZenohConfig(listen=(ep,)), "t1", handler=handler)
-    srv.open()
-    srv.set_status({"state": "walking"})
-    stop = threading.Event()
 
-    def loop():
-        i = 0
-        while not stop.is_set():
-            gait = example_payload("gait", t=i * 0.01, seq=i)
-            gait["state"] = "walking"
-            gait["velocity"] = {
-                "commanded": {"vx_mps": 0.05, "vy_mps": 0.0, "wz_radps": 0.0},
-                "measured": {"vx_mps": 0.048, "vy_mps": 0.001, "wz_radps": -0.002},
-            }
-            srv.publish({"gait": gait})
-            i += 1
-            time.sleep(0.01)
+    def tick(i: int) -> dict:
+        gait = example_payload("gait", t=i * 0.01, seq=i)
+        gait["state"] = "walking"
+        gait["velocity"] = {
+            "commanded": {"vx_mps": 0.05, "vy_mps": 0.0, "wz_radps": 0.0},
+            "measured": {"vx_mps": 0.048, "vy_mps": 0.001, "wz_radps": -0.002},
+        }
+        return {"gait": gait}
 
-    t = threading.Thread(target=loop, daemon=True)
-    t.start()
-    try:
+    with stand_in_server(handler, {"state": "walking"}, tick, 0.01) as ep:
         yield ep, handler
-    finally:
-        stop.set()
-        t.join(timeout=2)
-        srv.close()
 
 
 @pytest.mark.timeout(20)

@@ -1,9 +1,10 @@
 """Velocity commands against a real ``titan-daemon run --sim``, over Zenoh.
 
-The daemon is started as test_e2e_daemon.py starts one (loopback only: it listens on
-tcp/127.0.0.1:<free port>, multicast scouting off by the built-in session config; the
-test's session is a client of that endpoint with scouting off, ``client_config``), and
-every wait is bounded; the fixture stops each daemon (SIGTERM, then SIGKILL).
+The daemon is started as test_e2e_daemon.py starts one, by tests.support.daemon (loopback
+only: it listens on tcp/127.0.0.1:<free port>, multicast scouting off by the built-in
+session config; the test's session is a client of that endpoint with scouting off,
+``client_config``), and every wait is bounded; the fixture stops each daemon (SIGTERM,
+then SIGKILL).
 
 The sim runs near real time, so the figures below are taken from the telemetry streams
 (``gait``: state, phase, ``velocity.commanded`` / ``.measured``, ``yaw_planned_rad``;
@@ -16,28 +17,20 @@ new speed waits for its straight walk to be planned (PLAN_SLIP_CYCLES).
 
 from __future__ import annotations
 
-import contextlib
 import json
 import math
-import os
-import signal
-import socket
 import subprocess
 import sys
 import threading
 import time
-from collections import defaultdict
-from pathlib import Path
 
 import pytest
-import zenoh
 
+from tests.support.daemon import Daemon, Daemons, wait_for
 from titan_daemon.runtime.velocity import VELOCITY_FILTER_S
-from titan_daemon.telemetry.session import KeySpace, client_config
 
 pytestmark = [pytest.mark.slow]
 
-KEYS = KeySpace("titan8")
 CYCLE_S = 1.0  # gait.cycle_s (default)
 DEADMAN_S = 1.0  # control.velocity_timeout_s (default)
 SEND_HZ = 10.0  # as teleop: well within the dead-man, under zenoh.command_rate_hz (20)
@@ -54,135 +47,6 @@ STEP_CYCLES = 1 + PLAN_SLIP_CYCLES + 1
 up to a cycle's wait for the boundary whose segment is decided next (DECIDE_LEAD_S
 before it), PLAN_SLIP_CYCLES, and the cycle the new speed is blended in over."""
 STREAMS = ("gait", "attitude")  # the streams these tests watch
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def wait_for(pred, timeout: float, step: float = 0.05):
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        v = pred()
-        if v:
-            return v
-        time.sleep(step)
-    return pred()
-
-
-class Daemon:
-    """One ``titan-daemon run --sim`` process and a Zenoh client watching its telemetry
-    (the options of test_e2e_daemon.Daemon: short stand-up and sit-down, generous fault
-    thresholds for a busy machine, no status lines)."""
-
-    def __init__(self, tmp: Path, *args: str, streams: tuple[str, ...] = STREAMS) -> None:
-        self.port = free_port()
-        env = dict(os.environ)
-        env.pop("NOTIFY_SOCKET", None)
-        cmd = [
-            sys.executable,
-            "-m",
-            "titan_daemon.cli",
-            "run",
-            "--sim",
-            "--set",
-            f'zenoh.listen=["tcp/127.0.0.1:{self.port}"]',
-            "--set",
-            f"recorder.dir={tmp / 'recordings'}",
-            "--set",
-            "service.status_interval_s=0",
-            "--set",
-            "service.lock_memory=false",
-            "--set",
-            "control.stand_up_s=1.0",
-            "--set",
-            "control.sit_down_s=1.0",
-            "--set",
-            "control.max_missed_replies=50",
-            "--set",
-            "sensors.stale_after_s=0.1",
-            *args,
-        ]
-        self.stderr = open(tmp / "daemon.err", "w+")  # noqa: SIM115 - closed in close()
-        self.proc = subprocess.Popen(
-            cmd, stdout=subprocess.PIPE, stderr=self.stderr, text=True, env=env, cwd=tmp
-        )
-        self.samples: dict[str, list[tuple[float, dict]]] = defaultdict(list)
-        self._lock = threading.Lock()
-        self.session = self._connect()
-        self.subs = [
-            self.session.declare_subscriber(KEYS.telemetry(s), self._on_sample) for s in streams
-        ]
-
-    def _connect(self) -> zenoh.Session:
-        end = time.monotonic() + 30
-        while True:
-            if self.proc.poll() is not None:
-                raise AssertionError(f"daemon exited {self.proc.returncode}: {self.log()}")
-            try:
-                return zenoh.open(client_config(f"tcp/127.0.0.1:{self.port}"))
-            except zenoh.ZError:
-                if time.monotonic() > end:
-                    raise
-                time.sleep(0.2)
-
-    def _on_sample(self, s: zenoh.Sample) -> None:  # zenoh thread
-        stream = str(s.key_expr).rsplit("/", 1)[-1]
-        d = json.loads(s.payload.to_bytes())
-        with self._lock:
-            self.samples[stream].append((time.monotonic(), d))
-
-    def latest(self, stream: str) -> dict | None:
-        with self._lock:
-            return self.samples[stream][-1][1] if self.samples[stream] else None
-
-    def since(self, stream: str, t: float) -> list[tuple[float, dict]]:
-        with self._lock:
-            return [(tr, d) for tr, d in self.samples[stream] if tr >= t]
-
-    def query(self, key: str, payload: str | None = None) -> tuple[str, dict]:
-        kw = {"timeout": 5.0}
-        if payload is not None:
-            kw["payload"] = payload
-        replies = list(self.session.get(key, **kw))
-        assert len(replies) == 1, f"{len(replies)} replies from {key}"
-        r = replies[0]
-        if r.ok is not None:
-            return "ok", json.loads(r.ok.payload.to_string())
-        return "err", json.loads(r.err.payload.to_string())
-
-    def status(self) -> dict:
-        return self.query(KEYS.status)[1]
-
-    def command(self, verb: str, payload: dict | str) -> tuple[str, dict]:
-        text = payload if isinstance(payload, str) else json.dumps(payload)
-        return self.query(KEYS.cmd(verb), text)
-
-    def wait_state(self, state: str, timeout: float) -> dict:
-        st = wait_for(lambda: (s := self.status())["state"] == state and s, timeout, 0.1)
-        assert st, f"not {state} within {timeout} s: {self.status()}\n{self.log()}"
-        return st
-
-    def log(self) -> str:
-        self.stderr.flush()
-        self.stderr.seek(0)
-        return self.stderr.read()[-4000:]
-
-    def close(self) -> None:
-        with contextlib.suppress(Exception):
-            for sub in self.subs:
-                sub.undeclare()
-            self.session.close()
-        if self.proc.poll() is None:
-            self.proc.send_signal(signal.SIGTERM)
-            try:
-                self.proc.wait(15)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait(5)
-        self.stderr.close()
 
 
 class Sender:
@@ -224,17 +88,8 @@ class Sender:
 
 @pytest.fixture
 def daemons(tmp_path):
-    made: list[Daemon] = []
-
-    def start(*args: str, streams: tuple[str, ...] = STREAMS) -> Daemon:
-        d = tmp_path / f"d{len(made)}"
-        d.mkdir()
-        made.append(Daemon(d, *args, streams=streams))
-        return made[-1]
-
-    yield start
-    for d in made:
-        d.close()
+    with Daemons(tmp_path, streams=STREAMS) as start:
+        yield start
 
 
 # --------------------------------------------------------------------------- figures
@@ -256,8 +111,7 @@ def mean_measured(daemon: Daemon, t0: float, t1: float, key: str = "vx_mps") -> 
 
 def yaw_at(daemon: Daemon, t: float) -> float:
     """The attitude stream's yaw at receive time t (the last sample at or before it)."""
-    with daemon._lock:
-        before = [d["yaw_rad"] for tr, d in daemon.samples["attitude"] if tr <= t]
+    before = [d["yaw_rad"] for tr, d in daemon.since("attitude", -math.inf) if tr <= t]
     assert before, f"no attitude sample before {t}"
     return before[-1]
 

@@ -18,7 +18,6 @@ from __future__ import annotations
 import contextlib
 import json
 import signal
-import socket
 import threading
 import time
 import warnings
@@ -27,6 +26,7 @@ from collections import defaultdict
 import pytest
 import zenoh
 
+from tests.support.daemon import free_port, wait_for
 from titan_daemon.config import to_toml
 from titan_daemon.runtime.streams import STREAMS
 from titan_daemon.telemetry.session import KeySpace, client_config
@@ -40,24 +40,9 @@ CONTROL_HZ = 10.0
 STATE_TIMEOUT_S = 120.0
 WALK_TIMEOUT_S = 120.0
 STOP_TIMEOUT_S = 120.0
+POLL_S = 0.2  # the step of a wait on telemetry (wait_for's default is 0.05)
 MIN_MESSAGES = 5  # per stream: "telemetry arrives", not a rate
 WALK_GAIN_M = 0.03  # estimated body x growth that proves the walk moves the body
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def wait_for(pred, timeout_s: float, step_s: float = 0.2):
-    end = time.monotonic() + timeout_s
-    while time.monotonic() < end:
-        value = pred()
-        if value:
-            return value
-        time.sleep(step_s)
-    return pred()
 
 
 class Watcher:
@@ -195,11 +180,12 @@ def test_titan_sim_and_daemon_over_vcan_stand_walk_telemetry(
         assert not st["sensors_stale"], st
 
         # the estimated body x grows while walking
-        assert wait_for(lambda: watcher.latest("body"), 60.0), dict(watcher.samples)
+        assert wait_for(lambda: watcher.latest("body"), 60.0, POLL_S), dict(watcher.samples)
         x0 = watcher.latest("body")["estimated"]["x"]
         grown = wait_for(
             lambda: watcher.latest("body")["estimated"]["x"] > x0 + WALK_GAIN_M,
             WALK_TIMEOUT_S,
+            POLL_S,
         )
         assert grown, (x0, watcher.latest("body"), watcher.status(), daemon.output)
         assert watcher.latest("gait")["state"] == "walking", watcher.latest("gait")
