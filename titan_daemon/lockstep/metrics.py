@@ -28,7 +28,11 @@
   (negative: outside).
 * ``swing_contacts``: times a foot touched the ground while the plan had it more than
   ``SWING_CLEARANCE_M`` above it (a stubbed or dragged swing; touch-down itself is not
-  counted).
+  counted); ``swing_strikes`` those of them in mid-swing (swing progress within
+  ``STRIKE_PROGRESS`` of the swing's ends excluded): a sole that hits the ground on its way,
+  not one that leaves late or meets unknown ground early at the ends of its swing (over an
+  unknown step the stepping sole lands the step's height above its plan, a swing contact
+  for any controller that does not know the step).
 * ``fell`` (with ``fell_reason``): the body below half its standing height, tilted beyond
   ``control.tilt_limit_deg`` (the daemon's own safety limit), or resting on a swing leg
   (a planned swing sole on the ground for ``RESTING_S`` or longer while the body is tilted
@@ -64,6 +68,7 @@ from titan_daemon.control.support import (
 __all__ = [
     "RESTING_S",
     "RESTING_TILT_DEG",
+    "STRIKE_PROGRESS",
     "SWING_CLEARANCE_M",
     "ZMP_SMOOTH_S",
     "Metrics",
@@ -74,6 +79,7 @@ __all__ = [
 # A swinging sole planned this high must not touch the ground; the CoM's acceleration
 # for the ZMP is smoothed over this window.
 SWING_CLEARANCE_M = 0.01
+STRIKE_PROGRESS = 0.2
 ZMP_SMOOTH_S = 0.05
 # A planned swing sole on the ground this long, with the body tilted beyond
 # RESTING_TILT_DEG, carries the robot (it fell onto it; a sole that met unknown ground
@@ -151,6 +157,7 @@ class Metrics:
     phi1_two_leg: list[float] = field(default_factory=list)
     tilt_max_rad: float = 0.0
     swing_contacts: int = 0
+    swing_strikes: int = 0
     energy_j: float = 0.0
     fell: bool = False
     fell_reason: str | None = None
@@ -217,7 +224,12 @@ class Metrics:
         swinging = np.array([plan.swing[i] is not None for i in range(4)])
         high = swinging & np.array([plan.swing_height_m[i] > SWING_CLEARANCE_M for i in range(4)])
         stubbed = contact & high
-        self.swing_contacts += int(np.count_nonzero(stubbed & ~self.stubbed))
+        new = stubbed & ~self.stubbed
+        self.swing_contacts += int(np.count_nonzero(new))
+        for i in np.flatnonzero(new):
+            s = plan.swing[i]
+            if s is not None and STRIKE_PROGRESS <= s <= 1.0 - STRIKE_PROGRESS:
+                self.swing_strikes += 1
         self.stubbed = stubbed
         self.resting_s = np.where(contact & high, self.resting_s + dt, 0.0)
         if np.any(self.resting_s >= RESTING_S) and tilt > math.radians(RESTING_TILT_DEG):
@@ -318,6 +330,7 @@ class Metrics:
             "cop_to_diagonal_max_m": None if cop is None else float(np.max(cop)),
             "support_margin_min_m": self.support_margin_min_m,
             "swing_contacts": self.swing_contacts,
+            "swing_strikes": self.swing_strikes,
             "fell": self.fell,
             "fell_reason": self.fell_reason,
             "saturation_fraction": self.saturated_ticks / self.ticks if self.ticks else 0.0,
