@@ -126,3 +126,37 @@ def test_fell_counts_a_tilt_beyond_the_safety_limit_and_resting_on_a_swing_leg()
         assert m.fell is falls
         if falls:
             assert "resting on the swing leg" in m.result()["fell_reason"]
+
+
+def test_swing_strikes_are_the_swing_contacts_in_mid_swing():
+    # fl touches at s = 0.5 (a strike), rr at s = 0.9 and 0.1 (the ends of a swing: an
+    # early touch-down on unknown ground, a late lift-off): all three are swing contacts
+    m = Metrics.for_config(CFG)
+    heights = (0.05, 0.0, 0.0, 0.05)
+    sup = (False, True, True, False)
+    m.update(
+        _truth(contact=(False, True, True, False)),
+        _plan(support=sup, swing=(0.5, None, None, 0.9), heights=heights),
+        0.002,
+        0.0,
+    )
+    m.update(
+        _truth(contact=(True, True, True, True)),
+        _plan(support=sup, swing=(0.5, None, None, 0.9), heights=heights),
+        0.002,
+        0.002,
+    )
+    m.update(
+        _truth(contact=(False, True, True, False)),
+        _plan(support=sup, swing=(0.5, None, None, 0.1), heights=heights),
+        0.002,
+        0.004,
+    )
+    m.update(
+        _truth(contact=(False, True, True, True)),
+        _plan(support=sup, swing=(0.5, None, None, 0.1), heights=heights),
+        0.002,
+        0.006,
+    )
+    r = m.result()
+    assert r["swing_contacts"] == 3 and r["swing_strikes"] == 1
