@@ -657,6 +657,34 @@ class AttitudeConfig:
         min=0.0,
         max=20,
     )
+    translation_input: str = key(
+        "tilt",
+        "what (b) regulates: tilt = the LQR on the body's tilt beyond the band; com = the "
+        "measured centre of mass's offset from the measured support line (joint angles + "
+        "IMU), less the plan's, by a slow PI",
+        choices=("tilt", "com"),
+    )
+    com_gain_i_per_s: float = key(
+        10.0, "translation_input com: integral gain (body m/s per m of offset)", min=0.0, max=100
+    )
+    com_gain_p: float = key(
+        1.0, "translation_input com: proportional gain (body m per m of offset)", min=0.0, max=20
+    )
+    touchdown: str = key(
+        "plan",
+        "swing soles: plan = follow the planned path to the planned ground; contact = a sole "
+        "that meets ground in the second half of its swing (the ground's force on it, from "
+        "its joint torques) stays there through its stance, the offset fading over the "
+        "first half of its next swing",
+        choices=("plan", "contact"),
+    )
+    touchdown_force_n: float = key(
+        8.0,
+        "touchdown contact: a swing sole below swing_min_height_m pressed up by this much "
+        "(from its joint torques less its links' weight) has landed",
+        min=0.5,
+        max=200,
+    )
 
 
 @dataclass(frozen=True)

@@ -14,7 +14,9 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from titan_daemon.config import LEGS, Config
-from titan_daemon.control.support import phi1_rate, tilt_about_diagonal
+from titan_daemon.control.kinematics import LegKinematics
+from titan_daemon.control.mass import MassModel
+from titan_daemon.control.support import line_distance, phi1_rate, support_line, tilt_about_diagonal
 from titan_daemon.control.swing import smoothstep5
 
 if TYPE_CHECKING:  # pragma: no cover - types only (trot.py may import this module)
@@ -47,6 +49,7 @@ def cached_designs(cfg: Config) -> dict[str, Regulator]:
 
 _MAX_DT_S = 0.05  # longer gaps between ticks are integrated as this (a paused loop)
 _SUBSTEP_S = 0.005  # the regulators' internal model is integrated in steps of at most this
+_TOUCHDOWN_PRELOAD_M = 0.002  # a sole held where it landed is commanded this far down
 
 
 def _decay(c: float, cd: float, w: float, dt: float) -> tuple[float, float]:
@@ -103,6 +106,64 @@ class _Channel:
         return c, cd
 
 
+def _tilt_matrix(roll: float, pitch: float, yaw: float) -> np.ndarray:
+    """Body to world: R = Rz(yaw) Ry(pitch) Rx(roll) (the attitude sensor's z-y-x Euler)."""
+    cr, sr = math.cos(roll), math.sin(roll)
+    cp, sp = math.cos(pitch), math.sin(pitch)
+    cy, sy = math.cos(yaw), math.sin(yaw)
+    return np.array(
+        [
+            [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
+            [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
+            [-sp, cp * sr, cp * cr],
+        ]
+    )
+
+
+def measured_com_offset(
+    kin: LegKinematics,
+    mass: MassModel,
+    q_rad: np.ndarray,
+    roll_rad: float,
+    pitch_rad: float,
+    yaw_rad: float,
+    support: tuple[int, int],
+) -> tuple[float, float]:
+    """(theta, e): the line through the two ``support`` soles and the signed horizontal
+    distance e [m] of the whole robot's centre of mass from it (positive along
+    (cos theta, sin theta)), both as the robot has them: the soles and the centre of mass
+    relative to the body from the joint angles (forward kinematics, the mass model),
+    turned by the measured attitude. Unlike the body's tilt about the planned diagonal,
+    this sees what makes a robot on unknown ground fall: a sole that landed elsewhere or
+    higher than planned, or slid, moves the support line under the centre of mass."""
+    r = _tilt_matrix(roll_rad, pitch_rad, yaw_rad)
+    feet = kin.fk(np.asarray(q_rad, dtype=float))
+    a = r @ feet[support[0]]
+    b = r @ feet[support[1]]
+    com = r @ mass.com_offset(np.asarray(q_rad, dtype=float))
+    theta, d = support_line(a, b)
+    return theta, line_distance(com, theta, d)
+
+
+def sole_vertical_force(
+    kin: LegKinematics, mass: MassModel, q_rad: np.ndarray, tau_nm: np.ndarray
+) -> np.ndarray:
+    """(4,): per leg the upward force [N] of the ground on the sole (body z) that the
+    measured joint torques carry beyond the legs' own weight: f = J^-T (tau - tau_g), the
+    statics of :meth:`LegKinematics.joint_torques` inverted (tau = J^T f for the force f
+    the sole exerts; the ground's is -f)."""
+    jac = kin.jacobian(q_rad)
+    tg = mass.gravity_torques(q_rad)
+    out = np.zeros(4)
+    for i in range(4):
+        try:
+            f = np.linalg.solve(jac[i].T, np.asarray(tau_nm[i], dtype=float) - tg[i])
+        except np.linalg.LinAlgError:  # a straight leg: no estimate
+            continue
+        out[i] = -float(f[2])
+    return out
+
+
 def _gate(height_m: float, h_min: float, blend: float) -> float:
     if height_m <= h_min:
         return 0.0
@@ -145,6 +206,17 @@ class AttitudeFeedback:
     when the support legs tilt beyond the band and let go below half of it (hysteresis);
     in between and outside two-leg support c returns to zero as when inactive.
 
+    Two options for walking over unknown ground (defaults: off, as above).
+    ``attitude.translation_input = com``: (b) no longer regulates the body's tilt but the
+    quantity that makes a robot on its soles fall, the centre of mass's horizontal offset
+    from the line through the two support soles, both as measured (forward kinematics of
+    the joint angles and the mass model, turned by the IMU: :func:`measured_com_offset`)
+    less the plan's own offset, by a slow PI (``com_gain_p``, ``com_gain_i_per_s``) with
+    no band; over the unknown step the tilt LQR rocks the robot at about 2 Hz while the
+    feedforward alone drifts off the line at about 3/s. ``attitude.touchdown = contact``:
+    a swing sole that meets ground in the second half of its swing stays where it landed
+    (:meth:`_touchdown`).
+
     Deterministic and clock-free: time is ``plan.t``; a gap longer than 50 ms is
     integrated as 50 ms, a step back in time resets the state.
     """
@@ -182,6 +254,25 @@ class AttitudeFeedback:
                 lever_m=reg.model.sole_lever_m,
             )
         self.regulators = {m: regs[m] for m in methods}
+        # (b) from the measured centre of mass (attitude.translation_input = com)
+        self.com_input = "b" in methods and att.translation_input == "com"
+        self.com_ki = att.com_gain_i_per_s
+        self.com_kp = att.com_gain_p
+        self._kin = LegKinematics.from_config(cfg) if self.com_input else None
+        self._mass = MassModel(cfg.robot) if self.com_input else None
+        self._com_err: tuple[tuple[str, ...], float] | None = None  # (support legs, e)
+        self.com_error_m = 0.0
+        # attitude.touchdown = contact: per leg the height the sole landed at (plan
+        # coordinates) and whether it is held (landed) or fading (its next swing)
+        self.contact_touchdown = att.touchdown == "contact"
+        self.touchdown_force_n = att.touchdown_force_n
+        if self.contact_touchdown and self._kin is None:
+            self._kin = LegKinematics.from_config(cfg)
+        if self.contact_touchdown and self._mass is None:
+            self._mass = MassModel(cfg.robot)
+        self._hold_z = [0.0] * 4
+        self._fade_m = [0.0] * 4  # the offset a held sole stood on, faded in its next swing
+        self._hold = [""] * 4  # "", "held" or "fading"
         self._t: float | None = None
         self.phi1_rad = 0.0
         self.phi1_rate_radps = 0.0
@@ -192,6 +283,11 @@ class AttitudeFeedback:
         for ch in self.channels.values():
             ch.reset()
         self._t = None
+        self._com_err = None
+        self.com_error_m = 0.0
+        self._hold_z = [0.0] * 4
+        self._fade_m = [0.0] * 4
+        self._hold = [""] * 4
         self.phi1_rad = self.phi1_rate_radps = 0.0
         self.active = self.engaged = False
 
@@ -205,6 +301,8 @@ class AttitudeFeedback:
             "phi1_rad": self.phi1_rad,
             "phi1_rate_radps": self.phi1_rate_radps,
         }
+        if self.com_input:
+            out["com_error_m"] = self.com_error_m
         for m, ch in self.channels.items():
             out[f"{m}_active"] = ch.active
             out[f"{m}_c"] = ch.c
@@ -258,8 +356,14 @@ class AttitudeFeedback:
         ]
         w = self.decay_w
         self.phi1_rad, self.phi1_rate_radps = tilt, rate
+        com_err = None
+        if self.com_input:
+            com_err = self._com_error(state, plan, support_legs) if self.active else None
+            self.com_error_m = 0.0 if com_err is None else com_err
         for m, ch in self.channels.items():
-            if m in ("a", "b"):
+            if m == "b" and self.com_input:
+                self._step_com(ch, com_err, support_legs, cth, sth, dt, w)
+            elif m in ("a", "b"):
                 self._step_vector(ch, valid, tilt, rate, cth, sth, dt, w)
             else:
                 on = valid and any(g > 0.0 for g in gates)
@@ -295,7 +399,111 @@ class AttitudeFeedback:
                 else:
                     feet_off[i, 0] += -s2 * g * cth
                     feet_off[i, 1] += -s2 * g * sth
+        if self.contact_touchdown:
+            self._touchdown(state, plan, body_off, feet_off)
         return body_off, feet_off
+
+    def _touchdown(self, state, plan, body_off, feet_off) -> None:
+        """attitude.touchdown = contact. A swing sole commanded down onto ground that is
+        not where the plan has it (an unknown step) stops there: the planned path would
+        press it into the step by the step's height through the whole stance, lifting and
+        tilting the body (by 2-3 deg over 3-4 cm, enough for the other swing sole to touch
+        early and, with (b), for the rear support knee to fold past its limit) and lifting
+        the sole late. The landing shows in the sole's vertical force from the joint
+        torques (:func:`sole_vertical_force`); the tracking error does not (the leg lifts
+        the body rather than yield). Only below ``swing_min_height_m`` of planned height,
+        where (c), (d) do not move the sole (their motion's inertia reads as a force)."""
+        walk = plan.mode == "walk"
+        force = meas_z = None
+        if walk and state is not None and state.tau_nm is not None:
+            q = np.asarray(state.q_rad, dtype=float)
+            tau = np.asarray(state.tau_nm, dtype=float)
+            if q.shape == tau.shape == (4, 3) and np.all(np.isfinite(q) & np.isfinite(tau)):
+                force = sole_vertical_force(self._kin, self._mass, q, tau)
+                meas_z = self._kin.fk(q)[:, 2]
+        body_z = float(plan.body_m[2] + body_off[2])
+        for i in range(4):
+            s = plan.swing[i]
+            zp = float(plan.feet_m[i, 2])
+            if not walk:
+                self._hold[i] = ""
+            elif s is None:  # stance: a held sole stays held
+                if self._hold[i] == "held":
+                    self._fade_m[i] = max(0.0, self._hold_z[i] - zp)
+            elif s < 0.5:
+                if self._hold[i] == "held":  # lift-off: fade from the offset it stood on
+                    self._hold[i] = "fading"
+            else:
+                if self._hold[i] == "fading":
+                    self._hold[i] = ""
+                low = float(plan.swing_height_m[i]) < self.swing_min_height_m
+                if (
+                    self._hold[i] == ""
+                    and low
+                    and force is not None
+                    and force[i] > self.touchdown_force_n
+                ):
+                    self._hold[i] = "held"
+                    self._hold_z[i] = zp + float(feet_off[i, 2])
+            if self._hold[i] == "held" and s is not None and meas_z is not None:
+                # Landed early, still a swing leg in the plan: command the sole where it
+                # is (a small preload), so that the leg neither presses the body up (the
+                # plan raises the body as the swing legs come down) nor lets go; it
+                # stands at the last such height once the plan has it support.
+                self._hold_z[i] = body_z + float(meas_z[i]) - _TOUCHDOWN_PRELOAD_M
+            if self._hold[i] == "held":
+                feet_off[i, 2] = max(float(feet_off[i, 2]), self._hold_z[i] - zp)
+            elif self._hold[i] == "fading":
+                feet_off[i, 2] += self._fade_m[i] * (1.0 - smoothstep5(2.0 * s))
+
+    def _com_error(self, state: RobotState, plan: Plan, support_legs) -> float | None:
+        """The measured centre of mass's offset from the measured support line less the
+        plan's from its own (m, along the plan diagonal's normal); None without joint
+        angles."""
+        q = np.asarray(state.q_rad, dtype=float)
+        if q.shape != (4, 3) or not np.all(np.isfinite(q)):
+            return None
+        i, j = (LEGS.index(leg) for leg in support_legs)
+        th_m, e_m = measured_com_offset(
+            self._kin, self._mass, q, state.roll_rad, state.pitch_rad, plan.yaw_rad, (i, j)
+        )
+        th_p, d_p = support_line(plan.feet_m[i], plan.feet_m[j])
+        com = plan.com_m if plan.com_m is not None else plan.body_m
+        e_p = line_distance(com, th_p, d_p)
+        if math.cos(th_m - th_p) < 0.0:  # the two lines folded to opposite normals
+            e_m = -e_m
+        return e_m - e_p
+
+    def _step_com(self, ch, err, support_legs, cth, sth, dt, w) -> None:
+        """(b) from the measured centre of mass: x = -(kp e + ki int e) along the diagonal's
+        normal, in incremental form (dx = -kp de - ki e dt), clamped to (b)'s range. Slow
+        on purpose: the tilt LQR's fast body motion (non-minimum phase, class doc) rocks a
+        robot on its soles at about 2 Hz; this one only carries the centre of mass back
+        over the line the soles actually stand on. The proportional part restarts at each
+        support change (e jumps to the new diagonal's); elsewhere x decays as (b)'s does."""
+        if err is None:
+            self._com_err = None
+            self._step_vector(ch, False, 0.0, 0.0, cth, sth, dt, w)
+            return
+        ch.active = True
+        ax, ay, px, py = cth, sth, -sth, cth
+        ch.axis = (ax, ay)
+        vx, vy = ch.vec
+        wx, wy = ch.vel
+        c, o = vx * ax + vy * ay, vx * px + vy * py
+        od = wx * px + wy * py
+        prev = self._com_err
+        de = err - prev[1] if prev is not None and prev[0] == tuple(support_legs) else 0.0
+        self._com_err = (tuple(support_legs), err)
+        c_new = c - self.com_kp * de - self.com_ki * err * dt
+        c_new = max(-ch.c_max, min(ch.c_max, c_new))
+        cd = (c_new - c) / dt if dt > 0.0 else 0.0
+        if dt > 0.0:
+            o, od = _decay(o, od, w, dt)
+        ch.u = 0.0
+        ch.vec[:] = [c_new * ax + o * px, c_new * ay + o * py]
+        ch.vel[:] = [cd * ax + od * px, cd * ay + od * py]
+        ch.c, ch.cd = c_new, cd
 
     def _step_vector(self, ch, valid, tilt, rate, cth, sth, dt, w) -> None:
         """(a), (b): regulate the component along the diagonal frame's axis (the rotation
