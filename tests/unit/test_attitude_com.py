@@ -27,7 +27,8 @@ def _cfg(**att) -> Config:
     )
 
 
-CFG = _cfg(translation_input="com")
+# every term of the PI at work (the defaults: integral only, no band)
+CFG = _cfg(translation_input="com", com_gain_p=1.0, com_gain_i_per_s=10.0, com_band_m=0.004)
 
 
 @pytest.fixture(scope="module")
@@ -95,9 +96,10 @@ def test_the_body_moves_against_the_measured_offset_at_the_integral_rate(ctl):
         body, feet = fb.correct(state, dataclasses.replace(p0, t=12.0 + k * dt))
     e = fb.com_error_m
     assert 0.005 < e < 0.0101  # most of the body's shift moves the centre of mass
-    # constant error: only the integral acts, x = -ki e t, along -n; feet untouched
-    ki = CFG.attitude.com_gain_i_per_s
-    assert float(body[:2] @ n) == pytest.approx(-ki * e * ticks * dt, rel=1e-6)
+    # constant error: only the integral acts, on the offset beyond the band,
+    # x = -ki (e - band) t, along -n; feet untouched
+    ki, band = CFG.attitude.com_gain_i_per_s, CFG.attitude.com_band_m
+    assert float(body[:2] @ n) == pytest.approx(-ki * (e - band) * ticks * dt, rel=1e-6)
     assert abs(float(body[0] * -n[1] + body[1] * n[0])) < 1e-12
     assert not feet.any()
     # a step in the error moves the body by kp times it at once
@@ -105,8 +107,14 @@ def test_the_body_moves_against_the_measured_offset_at_the_integral_rate(ctl):
     fb2.correct(_state_shifted(ctl, p0, 0.0), p0)
     e0 = fb2.com_error_m
     b2, _ = fb2.correct(state, dataclasses.replace(p0, t=12.0 + dt))
-    step = (fb2.com_error_m - e0) * CFG.attitude.com_gain_p
-    assert float(b2[:2] @ n) == pytest.approx(-step - ki * fb2.com_error_m * dt, rel=1e-6)
+    assert abs(e0) < band  # within the band: nothing moves
+    step = (fb2.com_error_m - band) * CFG.attitude.com_gain_p
+    assert float(b2[:2] @ n) == pytest.approx(-step - ki * (e - band) * dt, rel=1e-6)
+    inside = at.AttitudeFeedback(CFG, ("b",))
+    small = _state_shifted(ctl, p0, 0.003)
+    for k in range(50):
+        b3, _ = inside.correct(small, dataclasses.replace(p0, t=12.0 + k * dt))
+    assert 0.0 < inside.com_error_m < band and not b3.any()
     # clamped to (b)'s range
     for k in range(2000):
         body, _ = fb.correct(state, dataclasses.replace(p0, t=12.2 + k * dt))
@@ -120,7 +128,7 @@ def test_without_joint_angles_or_two_leg_support_it_decays_and_tilt_input_is_unc
     for k in range(100):
         body, _ = fb.correct(state, dataclasses.replace(p0, t=12.0 + k * 0.002))
     x0 = float(np.linalg.norm(body))
-    assert x0 > 0.01
+    assert x0 > 0.005
     bad = dataclasses.replace(state, q_rad=np.full((4, 3), np.nan))
     prev = body
     for k in range(1, 1500):  # critically damped back to zero (decay_s), without a jump
@@ -184,14 +192,16 @@ def _landed(ctl, p, leg: int, sole_z: float, force_n: float) -> RobotState:
 def test_a_sole_that_lands_early_stays_where_it_landed_and_lifts_from_there(ctl):
     leg = LEGS.index("fr")
     d0, d1, stance, mid, late = _descent(ctl, leg)
-    z_step = float(d0.feet_m[leg, 2]) + 0.004  # the sole met ground 4 mm above its plan
+    z_step = float(d0.feet_m[leg, 2]) + 0.012  # the sole met ground 12 mm above its plan
     cfg = _cfg(touchdown="contact")
     thr = cfg.attitude.touchdown_force_n
     preload = at._TOUCHDOWN_PRELOAD_M
-    # the default follows the plan; a light touch or none is not a landing
-    for c, force in ((_cfg(), 3 * thr), (cfg, 0.5 * thr)):
+    # the default follows the plan; a light touch, or a sole pressed up but not above
+    # its command (a fast swing's inertia), is not a landing
+    z_lag = float(d0.feet_m[leg, 2]) + 0.5 * cfg.attitude.touchdown_stop_m
+    for c, z, force in ((_cfg(), z_step, 3 * thr), (cfg, z_step, 0.5 * thr), (cfg, z_lag, 3 * thr)):
         fb = at.AttitudeFeedback(c, ("c",))
-        _, feet = fb.correct(_landed(ctl, d0, leg, z_step, force), d0)
+        _, feet = fb.correct(_landed(ctl, d0, leg, z, force), d0)
         assert feet[leg, 2] == 0.0
     fb = at.AttitudeFeedback(cfg, ("c",))
     _, feet = fb.correct(_landed(ctl, d0, leg, z_step, 2 * thr), d0)
@@ -230,3 +240,21 @@ def test_no_landing_is_seen_above_the_swing_gate(ctl):
     z = float(high.feet_m[leg, 2])
     _, feet = fb.correct(_landed(ctl, high, leg, z, 10 * cfg.attitude.touchdown_force_n), high)
     assert feet[leg, 2] == 0.0
+
+
+def test_a_sole_meeting_ground_at_its_planned_landing_follows_the_plan(ctl):
+    leg = LEGS.index("fr")
+    cfg = _cfg(touchdown="contact")
+    ts = np.arange(0.0, 40.0, 0.01)
+    last = next(
+        p
+        for p in (ctl.plan(float(t)) for t in ts)
+        if p.mode == "walk"
+        and p.swing[leg] is not None
+        and p.swing[leg] > 0.9
+        and 0.0 < p.swing_height_m[leg] < cfg.attitude.touchdown_min_height_m
+    )
+    fb = at.AttitudeFeedback(cfg, ("c",))
+    z = float(last.feet_m[leg, 2])
+    _, feet = fb.correct(_landed(ctl, last, leg, z, 10 * cfg.attitude.touchdown_force_n), last)
+    assert feet[leg, 2] == 0.0 and fb.diagnostics()["touchdown"] == ""

@@ -665,10 +665,16 @@ class AttitudeConfig:
         choices=("tilt", "com"),
     )
     com_gain_i_per_s: float = key(
-        10.0, "translation_input com: integral gain (body m/s per m of offset)", min=0.0, max=100
+        3.0, "translation_input com: integral gain (body m/s per m of offset)", min=0.0, max=100
     )
     com_gain_p: float = key(
-        1.0, "translation_input com: proportional gain (body m per m of offset)", min=0.0, max=20
+        0.0, "translation_input com: proportional gain (body m per m of offset)", min=0.0, max=20
+    )
+    com_band_m: float = key(
+        0.0,
+        "translation_input com: only the offset beyond this acts",
+        min=0.0,
+        max=0.05,
     )
     touchdown: str = key(
         "plan",
@@ -678,12 +684,26 @@ class AttitudeConfig:
         "first half of its next swing",
         choices=("plan", "contact"),
     )
+    touchdown_min_height_m: float = key(
+        0.005,
+        "touchdown contact: a sole planned lower than this when it meets ground is landing "
+        "as planned",
+        min=0.0,
+        max=0.1,
+    )
     touchdown_force_n: float = key(
         8.0,
-        "touchdown contact: a swing sole below swing_min_height_m pressed up by this much "
-        "(from its joint torques less its links' weight) has landed",
+        "touchdown contact: a swing sole pressed up by this much (its joint torques less "
+        "its links' weight) and standing touchdown_stop_m above its command has landed",
         min=0.5,
         max=200,
+    )
+    touchdown_stop_m: float = key(
+        0.008,
+        "touchdown contact: a sole this far above its command relative to the support "
+        "soles (forward kinematics turned by the IMU) and pressed up has landed",
+        min=0.0,
+        max=0.1,
     )
 
 

@@ -211,11 +211,11 @@ class AttitudeFeedback:
     quantity that makes a robot on its soles fall, the centre of mass's horizontal offset
     from the line through the two support soles, both as measured (forward kinematics of
     the joint angles and the mass model, turned by the IMU: :func:`measured_com_offset`)
-    less the plan's own offset, by a slow PI (``com_gain_p``, ``com_gain_i_per_s``) with
-    no band; over the unknown step the tilt LQR rocks the robot at about 2 Hz while the
-    feedforward alone drifts off the line at about 3/s. ``attitude.touchdown = contact``:
-    a swing sole that meets ground in the second half of its swing stays where it landed
-    (:meth:`_touchdown`).
+    less the plan's own offset, beyond ``com_band_m``, by a slow PI (``com_gain_p``,
+    ``com_gain_i_per_s``); over the unknown step the tilt LQR rocks the robot at about
+    2 Hz while the feedforward alone drifts off the line at about 3/s.
+    ``attitude.touchdown = contact``: a swing sole that meets ground in the second half of
+    its swing stays where it landed (:meth:`_touchdown`).
 
     Deterministic and clock-free: time is ``plan.t``; a gap longer than 50 ms is
     integrated as 50 ms, a step back in time resets the state.
@@ -258,6 +258,7 @@ class AttitudeFeedback:
         self.com_input = "b" in methods and att.translation_input == "com"
         self.com_ki = att.com_gain_i_per_s
         self.com_kp = att.com_gain_p
+        self.com_band_m = att.com_band_m
         self._kin = LegKinematics.from_config(cfg) if self.com_input else None
         self._mass = MassModel(cfg.robot) if self.com_input else None
         self._com_err: tuple[tuple[str, ...], float] | None = None  # (support legs, e)
@@ -266,6 +267,8 @@ class AttitudeFeedback:
         # coordinates) and whether it is held (landed) or fading (its next swing)
         self.contact_touchdown = att.touchdown == "contact"
         self.touchdown_force_n = att.touchdown_force_n
+        self.touchdown_min_m = att.touchdown_min_height_m
+        self.touchdown_stop_m = att.touchdown_stop_m
         if self.contact_touchdown and self._kin is None:
             self._kin = LegKinematics.from_config(cfg)
         if self.contact_touchdown and self._mass is None:
@@ -303,6 +306,10 @@ class AttitudeFeedback:
         }
         if self.com_input:
             out["com_error_m"] = self.com_error_m
+        if self.contact_touchdown:  # the legs standing where they landed, or fading
+            out["touchdown"] = ",".join(
+                f"{leg}:{h}" for leg, h in zip(LEGS, self._hold, strict=True) if h
+            )
         for m, ch in self.channels.items():
             out[f"{m}_active"] = ch.active
             out[f"{m}_c"] = ch.c
@@ -410,17 +417,31 @@ class AttitudeFeedback:
         tilting the body (by 2-3 deg over 3-4 cm, enough for the other swing sole to touch
         early and, with (b), for the rear support knee to fold past its limit) and lifting
         the sole late. The landing shows in the sole's vertical force from the joint
-        torques (:func:`sole_vertical_force`); the tracking error does not (the leg lifts
-        the body rather than yield). Only below ``swing_min_height_m`` of planned height,
-        where (c), (d) do not move the sole (their motion's inertia reads as a force)."""
+        torques (:func:`sole_vertical_force`) together with the sole standing above its
+        command relative to the support soles (forward kinematics turned by the IMU);
+        neither alone (the fast swing of the flat trot reads 16 N in the air and lags its
+        command by 7 mm, the leg's own tracking error stays small: the leg lifts the body
+        rather than yield). Only below ``swing_min_height_m`` of planned height,
+        where (c), (d) do not move the sole (their motion's inertia reads as a force), and
+        above ``touchdown_min_height_m`` (lower, it is the planned landing)."""
         walk = plan.mode == "walk"
-        force = meas_z = None
+        force = meas_z = up = None
+        sup = [i for i in range(4) if plan.support[i]]
         if walk and state is not None and state.tau_nm is not None:
             q = np.asarray(state.q_rad, dtype=float)
             tau = np.asarray(state.tau_nm, dtype=float)
             if q.shape == tau.shape == (4, 3) and np.all(np.isfinite(q) & np.isfinite(tau)):
                 force = sole_vertical_force(self._kin, self._mass, q, tau)
-                meas_z = self._kin.fk(q)[:, 2]
+                feet_b = self._kin.fk(q)
+                meas_z = feet_b[:, 2]
+                if state.attitude_valid and sup:
+                    # each sole's height above the support soles, measured (turned by
+                    # the IMU) less commanded: a sole stopped by ground the plan does not
+                    # know stays up while its command goes on down
+                    r = _tilt_matrix(state.roll_rad, state.pitch_rad, 0.0)
+                    zw = feet_b @ r[2]
+                    cmd = plan.feet_m[:, 2] + feet_off[:, 2]
+                    up = (zw - zw[sup].mean()) - (cmd - cmd[sup].mean())
         body_z = float(plan.body_m[2] + body_off[2])
         for i in range(4):
             s = plan.swing[i]
@@ -436,12 +457,14 @@ class AttitudeFeedback:
             else:
                 if self._hold[i] == "fading":
                     self._hold[i] = ""
-                low = float(plan.swing_height_m[i]) < self.swing_min_height_m
+                h = float(plan.swing_height_m[i])
+                low = self.touchdown_min_m < h < self.swing_min_height_m
                 if (
                     self._hold[i] == ""
                     and low
-                    and force is not None
+                    and up is not None
                     and force[i] > self.touchdown_force_n
+                    and up[i] > self.touchdown_stop_m
                 ):
                     self._hold[i] = "held"
                     self._hold_z[i] = zp + float(feet_off[i, 2])
@@ -479,12 +502,18 @@ class AttitudeFeedback:
         normal, in incremental form (dx = -kp de - ki e dt), clamped to (b)'s range. Slow
         on purpose: the tilt LQR's fast body motion (non-minimum phase, class doc) rocks a
         robot on its soles at about 2 Hz; this one only carries the centre of mass back
-        over the line the soles actually stand on. The proportional part restarts at each
-        support change (e jumps to the new diagonal's); elsewhere x decays as (b)'s does."""
+        over the line the soles actually stand on, and only the offset beyond
+        ``com_band_m`` (a faster or band-less PI rocks the flat trot the same way). The
+        proportional part restarts at each support change (e jumps to the new
+        diagonal's); elsewhere x decays as (b)'s does."""
         if err is None:
             self._com_err = None
             self._step_vector(ch, False, 0.0, 0.0, cth, sth, dt, w)
             return
+        # the band: within it the soles hold the centre of mass (the flat trot's offset
+        # swings by +-3 mm within each phase, at the 2 Hz the body's motion rocks)
+        band = self.com_band_m
+        err = math.copysign(max(0.0, abs(err) - band), err)
         ch.active = True
         ax, ay, px, py = cth, sth, -sth, cth
         ch.axis = (ax, ay)
