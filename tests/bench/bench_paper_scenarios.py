@@ -1,6 +1,7 @@
 """The paper scenarios' feedback comparisons, with their spread over noise seeds.
 
     python -m tests.bench.bench_paper_scenarios [--seeds 0 1 2] [--only generalized-trot]
+        [--set attitude.translation_input=com --set attitude.touchdown=contact]
 
 Runs generalized-trot, step and payload (none vs bc) and the 8 deg push (none vs bc), each with the
 sensor-noise seeds given (``sim.seed``). The spread over seeds tells a robust figure from a
@@ -27,10 +28,14 @@ def _with(cfg: Any, **sections: dict[str, Any]) -> Any:
     )
 
 
+EXTRA: list[str] = []  # --set overrides for the walks (e.g. the step's options)
+
+
 def walk(name: str, feedback: str, seed: int) -> dict[str, Any]:
     from titan_daemon.lockstep.scenario import run_scenario, scenario_config
 
-    cfg = scenario_config(name, None, [f"control.feedback={feedback}", f"sim.seed={seed}"])
+    sets = [f"control.feedback={feedback}", f"sim.seed={seed}", *EXTRA]
+    cfg = scenario_config(name, None, sets)
     return run_scenario(cfg, name, None)
 
 
@@ -54,7 +59,7 @@ CASES = {
     ),
     "step": (
         lambda fb, s: walk("step", fb, s),
-        ("phi1_rms_deg", "phi1_max_deg", "swing_contacts"),
+        ("phi1_rms_deg", "phi1_max_deg", "swing_contacts", "swing_strikes"),
     ),
     "payload": (
         lambda fb, s: walk("payload", fb, s),
@@ -69,7 +74,15 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     ap.add_argument("--only", choices=sorted(CASES), action="append")
     ap.add_argument("--json", action="store_true", help="one JSON line per run as well")
+    ap.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="config override for the walks, e.g. attitude.translation_input=com",
+    )
     args = ap.parse_args(argv)
+    EXTRA[:] = args.set
     import mujoco
 
     print(f"MuJoCo {mujoco.__version__}; seeds {args.seeds}")
