@@ -408,3 +408,17 @@ def test_a_walk_that_turns_from_its_start_ramps_the_yaw_rate_over_its_first_cycl
     # after the ramp: the turn of half a cycle less than the time since the start
     k = int((start + 2.5) / DT)
     assert yaw[k] == pytest.approx(w * (2.5 - T / 2), abs=1e-6)
+
+
+def test_a_walk_planned_too_late_starts_later_instead_of_jumping_into_its_pre_sway():
+    ctl = TrotController(load_config(None, []))
+    ref = TrotController(load_config(None, []))
+    ctl.start_walk(0.0, speed_mps=0.1)
+    ref.start_walk(0.4, speed_mps=0.1)
+    assert ctl.delay_walk(0.0) == 0.0  # in time: nothing to move
+    assert ctl.delay_walk(0.4) == pytest.approx(0.4)
+    for t in (0.4, 0.9, 1.7, 3.3):
+        a, b = ctl.plan(t), ref.plan(t)
+        np.testing.assert_allclose(a.body_m, b.body_m, atol=1e-12)
+        np.testing.assert_allclose(a.feet_m, b.feet_m, atol=1e-12)
+        assert a.mode == b.mode

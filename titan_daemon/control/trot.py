@@ -112,7 +112,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -603,6 +603,20 @@ class TrotController:
             if gs.swing[i] is None and held is not None:
                 w.holds[i] = (held[0], held[1], None)
         return t_b
+
+    def delay_walk(self, t: float) -> float:
+        """A walk planned to begin its pre-sway before t (its planning took longer than
+        its lead) begins it at t instead: the whole walk moves later, so the body does not
+        jump into the middle of the pre-sway. For a walk just planned, before it is
+        stepped. Returns the delay, s (0: nothing to do)."""
+        w = self._walk
+        if w is None or w.pre_start >= t:
+            return 0.0
+        dt = t - w.pre_start
+        w.pre_start += dt
+        w.start += dt
+        w.schedule = replace(w.schedule, start_s=w.schedule.start_s + dt)
+        return dt
 
     def request_stop(self, t: float) -> float:
         """Stop the walk at the next half-cycle boundary (all feet down); returns the time

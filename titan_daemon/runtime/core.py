@@ -324,6 +324,10 @@ class ControlCore:
             self._transitions(t)
             return False
         ctl, params, start = result
+        late = ctl.delay_walk(t)
+        if late > 0.0:
+            log.warning("walk planning was late: the walk starts %.0f ms later", 1e3 * late)
+            start += late
         self.ctl = ctl
         self.walk_gait = params
         self.started_walks += 1

@@ -514,10 +514,7 @@ class Service:
             result = e
         finally:
             self._walk_task = None
-        if self.core.install_walk(token, result, self.now()):
-            lead = t_start - self.now()
-            if lead < 0:
-                log.warning("walk planning took %.0f ms longer than its lead", -lead * 1e3)
+        self.core.install_walk(token, result, self.now())  # late: it starts later
 
     async def _plan_steady(self, speed_mps: float) -> None:
         """Check and plan the straight walk of a new speed (a velocity command) in a worker
