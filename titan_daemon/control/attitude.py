@@ -16,7 +16,13 @@ import numpy as np
 from titan_daemon.config import LEGS, Config
 from titan_daemon.control.kinematics import LegKinematics
 from titan_daemon.control.mass import MassModel
-from titan_daemon.control.support import line_distance, phi1_rate, support_line, tilt_about_diagonal
+from titan_daemon.control.support import (
+    line_distance,
+    phi1_rate,
+    rotation_rpy,
+    support_line,
+    tilt_about_diagonal,
+)
 from titan_daemon.control.swing import smoothstep5
 
 if TYPE_CHECKING:  # pragma: no cover - types only (trot.py may import this module)
@@ -106,20 +112,6 @@ class _Channel:
         return c, cd
 
 
-def _tilt_matrix(roll: float, pitch: float, yaw: float) -> np.ndarray:
-    """Body to world: R = Rz(yaw) Ry(pitch) Rx(roll) (the attitude sensor's z-y-x Euler)."""
-    cr, sr = math.cos(roll), math.sin(roll)
-    cp, sp = math.cos(pitch), math.sin(pitch)
-    cy, sy = math.cos(yaw), math.sin(yaw)
-    return np.array(
-        [
-            [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
-            [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
-            [-sp, cp * sr, cp * cr],
-        ]
-    )
-
-
 def measured_com_offset(
     kin: LegKinematics,
     mass: MassModel,
@@ -136,7 +128,7 @@ def measured_com_offset(
     turned by the measured attitude. Unlike the body's tilt about the planned diagonal,
     this sees what makes a robot on unknown ground fall: a sole that landed elsewhere or
     higher than planned, or slid, moves the support line under the centre of mass."""
-    r = _tilt_matrix(roll_rad, pitch_rad, yaw_rad)
+    r = rotation_rpy(roll_rad, pitch_rad, yaw_rad)
     feet = kin.fk(np.asarray(q_rad, dtype=float))
     a = r @ feet[support[0]]
     b = r @ feet[support[1]]
@@ -438,7 +430,7 @@ class AttitudeFeedback:
                     # each sole's height above the support soles, measured (turned by
                     # the IMU) less commanded: a sole stopped by ground the plan does not
                     # know stays up while its command goes on down
-                    r = _tilt_matrix(state.roll_rad, state.pitch_rad, 0.0)
+                    r = rotation_rpy(state.roll_rad, state.pitch_rad, 0.0)
                     zw = feet_b @ r[2]
                     cmd = plan.feet_m[:, 2] + feet_off[:, 2]
                     up = (zw - zw[sup].mean()) - (cmd - cmd[sup].mean())

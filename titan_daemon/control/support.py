@@ -38,6 +38,7 @@ __all__ = [
     "phi1_of_axis",
     "phi1_rate",
     "polygon_margin",
+    "rotation_rpy",
     "support_line",
     "tilt_about_diagonal",
 ]
@@ -127,3 +128,17 @@ def polygon_margin(point_xy: Sequence[float], vertices_xy: Sequence[Sequence[flo
             continue
         out = min(out, float((-e[1] * (p[0] - a[0]) + e[0] * (p[1] - a[1])) / n))
     return out
+
+
+def rotation_rpy(roll: float, pitch: float, yaw: float) -> np.ndarray:
+    """R = Rz(yaw) Ry(pitch) Rx(roll): body frame -> world frame."""
+    cr, sr = math.cos(roll), math.sin(roll)
+    cp, sp = math.cos(pitch), math.sin(pitch)
+    cy, sy = math.cos(yaw), math.sin(yaw)
+    return np.array(
+        [
+            [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
+            [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
+            [-sp, cp * sr, cp * cr],
+        ]
+    )

@@ -73,6 +73,7 @@ from titan_daemon.config import JOINTS_PER_LEG, LEGS, Config
 from titan_daemon.control.gravity import G
 from titan_daemon.control.mass import CoMEstimator, support_loads
 from titan_daemon.control.plan import Plan, RobotState
+from titan_daemon.control.support import rotation_rpy
 from titan_daemon.control.trot import TrotController, quintic
 from titan_daemon.runtime.payloads import (
     attitude_payload,
@@ -81,7 +82,6 @@ from titan_daemon.runtime.payloads import (
     joints_payload,
     leg_odometry,
     phi1_about_diagonal,
-    rotation_rpy,
     telemetry_head,
 )
 from titan_daemon.runtime.planning import check_gait, gait_params, plan_speed, plan_walk

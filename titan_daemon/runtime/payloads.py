@@ -3,7 +3,6 @@ built from the controller's plan, the measurements and the estimate; pure."""
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
 from typing import Any
 
@@ -14,21 +13,6 @@ from titan_daemon.control.support import phi1_rate, tilt_about_diagonal
 from titan_daemon.control.trot import Plan
 from titan_daemon.control.vectors import xyz
 from titan_daemon.runtime.streams import SCHEMA_VERSION
-
-
-def rotation_rpy(roll: float, pitch: float, yaw: float) -> np.ndarray:
-    """R = Rz(yaw) Ry(pitch) Rx(roll): body frame -> world frame."""
-    cr, sr = math.cos(roll), math.sin(roll)
-    cp, sp = math.cos(pitch), math.sin(pitch)
-    cy, sy = math.cos(yaw), math.sin(yaw)
-    return np.array(
-        [
-            [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
-            [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
-            [-sp, cp * sr, cp * cr],
-        ]
-    )
-
 
 # ---------------------------------------------------------------------- payloads
 # One tick's telemetry payloads (titan_daemon.runtime.streams), from what the daemon's ControlCore
