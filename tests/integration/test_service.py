@@ -484,7 +484,9 @@ def _quick(tmp_path, *extra: str) -> Config:
             "service.sched_fifo_priority=0",
             "service.status_interval_s=0",
             "control.stand_up_s=0.5",
-            "control.sit_down_s=0.5",
+            # a sit-down of 0.5 s lands the body hard enough to fold the knees past their
+            # limit now and then (all four at -2.65..-2.69 rad, a fault: 2 of 4 CI runs)
+            "control.sit_down_s=1.0",
             "sim.initial_pose=stand",
             # the wiring is under test here, not the machine's timing: a busy machine
             # (the whole suite, other jobs) must not cause missing-reply or stale faults
