@@ -7,8 +7,8 @@ receive, disturbances (a push, an initial tilt) and the true state.
 
 All angles are model joint angles (the conventions of titan_daemon.control.kinematics); the
 mapping to motor angles (direction, offset) belongs to the emulated nodes.
-The model is ``sim_bus/models/titan8.xml``; terrain, timestep and torque ranges are
-set at load time from the config.
+The model is ``sim_bus/models/titan8.xml``; terrain, timestep, torque ranges, a payload
+and a scale of the robot's masses (a model error) are set at load time from the config.
 """
 
 from __future__ import annotations
@@ -132,7 +132,8 @@ def rough_heights(seed: int, amplitude_m: float, nrow: int, ncol: int) -> np.nda
 
 
 def build_model(cfg: Config) -> mujoco.MjModel:
-    """Compile the plant model with the config's timestep, terrain and actuator torque limits."""
+    """Compile the plant model with the config's timestep, terrain, actuator torque limits,
+    payload and mass scale."""
     sim = cfg.sim
     spec = mujoco.MjSpec.from_file(str(MODEL_PATH))
     spec.option.timestep = sim.physics_dt_s
@@ -140,6 +141,8 @@ def build_model(cfg: Config) -> mujoco.MjModel:
         r = cfg.joint_ranges(j)
         # the actuator's physical limit, not the protocol's quantisation range
         spec.actuator(j.name).forcerange = [-r.peak_torque_nm, r.peak_torque_nm]
+    if sim.mass_scale != 1.0:  # before the payload and the terrain: the robot's bodies only
+        _scale_masses(spec, sim.mass_scale)
     if sim.terrain == "step":
         _add_step(spec, sim)
     elif sim.terrain == "rough":
@@ -147,6 +150,25 @@ def build_model(cfg: Config) -> mujoco.MjModel:
     if sim.payload_kg > 0:
         _add_payload(spec, sim)
     return spec.compile()
+
+
+def _scale_masses(spec: mujoco.MjSpec, scale: float) -> None:
+    """Every robot body's mass and inertia times ``scale`` (sim.mass_scale), its centre of
+    mass where it was: a plant heavier or lighter than the [robot] masses the controller
+    plans with. A body's inertia is its <inertial> or, without one, its geoms' (each from
+    its mass or else its density); both are scaled, so either way it scales by ``scale``."""
+    torso = spec.body("torso")
+    for body in (torso, *torso.find_all(mujoco.mjtObj.mjOBJ_BODY)):
+        if body.explicitinertial:
+            body.mass = scale * body.mass
+            body.inertia = scale * np.asarray(body.inertia)
+            if not math.isnan(body.fullinertia[0]):
+                body.fullinertia = scale * np.asarray(body.fullinertia)
+        for geom in body.geoms:
+            if math.isnan(geom.mass):
+                geom.density = scale * geom.density
+            else:
+                geom.mass = scale * geom.mass
 
 
 def _add_payload(spec: mujoco.MjSpec, sim: SimConfig) -> None:

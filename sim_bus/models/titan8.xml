@@ -25,7 +25,8 @@
           touches the ground in stance (the shank points down and inward there)
     friction 1.0 sole/ground, 0.5 other parts ....... guess (rubber soles)
   Items set at load time by sim_bus/plant.py: timestep (sim.physics_dt_s), actuator
-  force ranges (the joints' MIT torque ranges), the terrain (sim.terrain), the initial pose.
+  force ranges (the joints' MIT torque ranges), the terrain (sim.terrain), the initial pose,
+  a payload (sim.payload_kg), every robot mass and inertia times sim.mass_scale.
 
   Conventions (shared with the controller, titan_daemon/control/kinematics.py):
     body frame x forward, y left, z up, origin at the body centre;

@@ -10,6 +10,8 @@ import pytest
 
 from sim_bus.plant import MODEL_PATH, Plant, quat_to_rpy, rough_heights
 from titan_daemon.config import LEGS, Config, load_config
+from titan_daemon.control.mass import MassModel
+from titan_daemon.control.trot import TrotController
 
 G = 9.81
 KP, KD = 150.0, 2.0
@@ -347,3 +349,26 @@ def test_a_payload_adds_its_mass_where_it_is_fixed():
     c1 = loaded.truth(forces=False).com_pos_m
     np.testing.assert_allclose(c1[:2] - c0[:2], [0.0, 2.0 * 0.15 / m1], atol=2e-3)
     assert loaded.model.geom("payload").contype == 0  # touches nothing
+
+
+@pytest.mark.timeout(30)
+@pytest.mark.parametrize("scale", [1.0, 1.15])
+def test_mass_scale_scales_the_plants_masses_not_the_payload_nor_the_controllers(scale):
+    """sim.mass_scale: every robot body's mass and inertia times it (the centres of mass
+    stay), the payload as it is, and the controller's mass model that of [robot]."""
+    ref = _plant("sim.payload_kg=2.0").model
+    cfg = load_config(None, [f"sim.mass_scale={scale}", "sim.payload_kg=2.0"])
+    m = Plant(cfg).model
+    torso = m.body("torso").id
+    robot = [b for b in range(m.nbody) if m.body_rootid[b] == torso and m.body(b).name != "payload"]
+    assert len(robot) == 17  # the torso and 4 x (coxa, thigh, shank, foot)
+    total = float(np.sum(m.body_mass[robot]))
+    assert total == pytest.approx(scale * cfg.robot.total_mass_kg, rel=1e-9)
+    np.testing.assert_allclose(m.body_mass[robot], scale * ref.body_mass[robot], rtol=1e-9)
+    np.testing.assert_allclose(m.body_inertia[robot], scale * ref.body_inertia[robot], rtol=1e-9)
+    np.testing.assert_allclose(m.body_ipos, ref.body_ipos, atol=1e-12)
+    assert m.body("payload").mass[0] == 2.0
+    assert cfg.robot == Config().robot
+    planned, known = TrotController(cfg).mass, MassModel(Config().robot)
+    assert (planned.body_kg, planned.total_kg) == (known.body_kg, known.total_kg)
+    np.testing.assert_array_equal(planned.link_kg, known.link_kg)

@@ -660,6 +660,13 @@ class SimConfig:
     payload_offset_m: tuple[float, ...] = key(
         (0.0, 0.15, 0.06), "where the payload sits in the body frame (from its centre)", length=3
     )
+    mass_scale: float = key(
+        1.0,
+        "the plant's link masses and inertias as this multiple of the [robot] masses the "
+        "controller plans with (1: the model is right); the payload is not scaled",
+        min=0.5,
+        max=2.0,
+    )
 
 
 @dataclass(frozen=True)
