@@ -21,8 +21,14 @@ import pytest
 from titan_daemon.config import Config
 from titan_daemon.control.trot import TrotController
 from titan_daemon.control.two_leg import TwoLegLift
+from titan_daemon.lockstep import paper_scenarios
 from titan_daemon.lockstep.paper_scenarios import run_push_one, settling_time
-from titan_daemon.lockstep.scenario import SCENARIOS, run_scenario, scenario_config
+from titan_daemon.lockstep.scenario import (
+    SCENARIOS,
+    recording_labels,
+    run_scenario,
+    scenario_config,
+)
 
 CFG = Config()
 
@@ -37,10 +43,34 @@ def _with(cfg: Config, **sections) -> Config:
 
 
 def test_scenarios_are_registered():
-    for name in ("generalized-trot", "step", "push", "payload"):
+    for name in ("generalized-trot", "step", "push", "payload", "mass-error"):
         assert name in SCENARIOS
     cfg = scenario_config("payload", None, ["sim.payload_kg=3"])
     assert cfg.sim.payload_kg == 3.0 and cfg.sim.payload_offset_m == (0.0, 0.15, 0.06)
+
+
+@pytest.mark.timeout(30)
+def test_mass_error_walks_each_plant_with_the_configs_feedback(monkeypatch):
+    """One flat-trot walk per MASS_ERROR plant, the run labelled for its recording; the
+    controller keeps the config (only sim.mass_scale differs)."""
+    walked = []
+
+    async def walk(c, *, walk_s, name, progress, observer):
+        walked.append((c, walk_s, name, observer))
+        return {"scenario": name, "feedback": c.control.feedback}
+
+    monkeypatch.setattr(paper_scenarios, "run_walk", walk)
+    cfg = scenario_config("mass-error", None, ["control.feedback=bc"])
+    r = run_scenario(cfg, "mass-error", observer_for=lambda label, c, name: (label, name))
+    assert recording_labels("mass-error") == ["heavy", "light"]
+    assert [(x["label"], x["mass_scale"]) for x in r["runs"]] == [("heavy", 1.15), ("light", 0.85)]
+    assert [(w[1], w[2], w[3]) for w in walked] == [
+        (12.0, "mass-error/heavy", ("heavy", "mass-error/heavy")),
+        (12.0, "mass-error/light", ("light", "mass-error/light")),
+    ]
+    for c, *_ in walked:
+        assert dataclasses.replace(c, sim=cfg.sim) == cfg
+    assert (r["scenario"], r["feedback"]) == ("mass-error", "bc")
 
 
 def test_scenario_settings_yield_to_every_explicit_override():
@@ -222,3 +252,24 @@ def test_the_centre_of_mass_measured_standing_levels_the_walk_with_an_unknown_pa
     assert off["phi1_max_deg"] > 5.0 and off["lateral_drift_m"] > 0.3
     assert on["phi1_max_deg"] < 3.0 and abs(on["lateral_drift_m"]) < 0.2
     assert on["swing_contacts"] < off["swing_contacts"] / 2
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(240)
+@pytest.mark.parametrize("feedback", ["none", "bc"])
+def test_the_flat_trot_walks_on_with_a_15_percent_model_mass_error(feedback):
+    """The plant 15 % heavier, then lighter, than the [robot] masses the controller plans
+    with. Measured (noise seeds 0-2 alike to 0.01 deg, MuJoCo 4.1.0), none / bc: heavy phi1
+    max 1.08 / 1.26 deg, saturation 1.1 % (the rear hip pitches at their peak torque: at
+    the right mass they reach 0.98 of it), distance ratio 0.99; light 1.54 / 1.50 deg, no
+    saturation, 0.99. The heavy plant's 22 swing contacts are no strikes: it sags 5.8 mm
+    lower on its PD legs, and every front sole lands at 88 % of its swing, 1.2 cm early."""
+    r = _walk("mass-error", feedback)
+    assert [x["label"] for x in r["runs"]] == ["heavy", "light"]
+    for x in r["runs"]:
+        assert not x["fell"] and x["faults"] == [] and x["ik_faults"] == 0, x["label"]
+        assert x["final_state"] == "standing"
+        assert x["swing_strikes"] == 0
+        assert x["phi1_max_deg"] < 5.0
+        assert x["saturation_fraction"] < 0.05
+        assert 0.9 < x["distance_ratio"] < 1.1

@@ -338,6 +338,26 @@ def test_energy_records_each_run(tmp_path, monkeypatch):
 
 @pytest.mark.slow
 @pytest.mark.timeout(120)
+def test_mass_error_records_each_plant_with_its_mass_scale(tmp_path):
+    path = tmp_path / "mass.mcap"
+    argv = ["scenario", "mass-error", "--duration", "0.5", "--json", "--mcap", str(path)]
+    code, out, err = _run_cli([*argv, "--set", "control.stand_up_s=0.5"])
+    assert code == 0, err
+    runs = json.loads(out)["runs"]
+    assert [r["mcap"] for r in runs] == [
+        str(tmp_path / "mass-heavy.mcap"),
+        str(tmp_path / "mass-light.mcap"),
+    ]
+    assert not path.exists()
+    for r in runs:
+        with open(r["mcap"], "rb") as f:
+            meta = {m.name: dict(m.metadata) for m in make_reader(f).iter_metadata()}
+        assert meta["titan.scenario"]["scenario"] == r["scenario"] == f"mass-error/{r['label']}"
+        assert json.loads(meta["titan.config"]["json"])["sim"]["mass_scale"] == r["mass_scale"]
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(120)
 def test_a_paper_scenario_records_with_its_settings_and_push_is_refused(tmp_path):
     path = tmp_path / "gt.mcap"
     argv = ["scenario", "generalized-trot", "--duration", "1", "--json", "--mcap", str(path)]

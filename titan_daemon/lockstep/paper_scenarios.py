@@ -125,12 +125,14 @@ from titan_daemon.runtime.statemachine import State
 
 __all__ = [
     "GENERALIZED_TROT",
+    "MASS_ERROR",
     "PUSH",
     "PUSH_METHODS",
     "SCENARIO_RUNNERS",
     "SETTINGS",
     "STEP_TROT",
     "run_generalized_trot",
+    "run_mass_error",
     "run_payload",
     "run_push",
     "run_push_one",
@@ -325,6 +327,20 @@ contacts, 0 strikes, 1.3 % of the ticks at a joint's peak torque, against none 1
 tilt LQR input of before it was 12.6 deg, 38 contacts, 11 %."""
 PAYLOAD_S = 12.0
 
+MASS_ERROR = {"heavy": 1.15, "light": 0.85}
+"""Beyond the paper: the flat trot (the defaults, 12 s) once per plant, its every link mass
+and inertia this multiple of the [robot] masses the controller plans with
+(``sim.mass_scale``; a run's value replaces the config's): the model 15 % too light, then
+15 % too heavy, the centre of mass where the model has it. One JSON object, a ``runs``
+list labelled by these keys (``--mcap``: one file per run). Measured (noise seeds 0-2
+alike, MuJoCo 4.1.0), none / bc: heavy phi1 max 1.08 / 1.26 deg, 22 swing contacts, 0
+strikes, 1.1 % of the ticks at a joint's peak torque (the rear hip pitches, at 0.98 of it
+with the right mass), distance ratio 0.99; light 1.54 / 1.50 deg, 0 contacts, no
+saturation, 0.99; no fall, no fault. The heavy plant sags 5.8 mm lower on its PD legs
+(body 0.240 m against 0.246 m with the right mass) and every front sole lands at 88 % of
+its swing, 1.2 cm early: all 22 contacts, none in mid-swing."""
+MASS_ERROR_S = 12.0
+
 SETTINGS = {
     "generalized-trot": GENERALIZED_TROT,
     "step": STEP_TROT,
@@ -339,9 +355,14 @@ PUSH_OBSERVE_S = 3.0
 
 
 def _walk(
-    c: Config, walk_s: float, name: str, progress: bool, observer_for: Any = None
+    c: Config,
+    walk_s: float,
+    name: str,
+    progress: bool,
+    observer_for: Any = None,
+    label: str = "",
 ) -> dict[str, Any]:
-    observer = None if observer_for is None else observer_for("", c, name)
+    observer = None if observer_for is None else observer_for(label, c, name)
     out = asyncio.run(run_walk(c, walk_s=walk_s, name=name, progress=progress, observer=observer))
     g = c.gait
     out.update(
@@ -382,6 +403,22 @@ def run_payload(
     out = _walk(cfg, walk, "payload", progress, observer_for)
     out["payload"] = {"kg": cfg.sim.payload_kg, "offset_m": list(cfg.sim.payload_offset_m)}
     return out
+
+
+def run_mass_error(
+    cfg: Config, duration_s: float | None = None, progress: bool = False, observer_for: Any = None
+) -> dict[str, Any]:
+    """:data:`MASS_ERROR`: flat-trot's figures of each run, with its label and mass_scale;
+    ``observer_for`` is called with each run's label."""
+    walk = MASS_ERROR_S if duration_s is None else duration_s
+    runs = []
+    for label, scale in MASS_ERROR.items():
+        c = dataclasses.replace(cfg, sim=dataclasses.replace(cfg.sim, mass_scale=scale))
+        _print(f"mass-error: {label}, sim.mass_scale {scale}", progress)
+        out = _walk(c, walk, f"mass-error/{label}", progress, observer_for, label)
+        out.update(label=label, mass_scale=scale)
+        runs.append(out)
+    return {"scenario": "mass-error", "feedback": cfg.control.feedback, "runs": runs}
 
 
 def run_step(
@@ -440,6 +477,7 @@ def run_push(
 SCENARIO_RUNNERS = {
     "generalized-trot": run_generalized_trot,
     "payload": run_payload,
+    "mass-error": run_mass_error,
     "step": run_step,
     "push": run_push,
 }

@@ -43,6 +43,7 @@ SCENARIOS = (
     "step",
     "push",
     "payload",
+    "mass-error",
     *velocity_walks.SCENARIOS,
 )
 COMMANDS = (*SCENARIOS, "sweep")  # sweep: many scenarios, titan_daemon.lockstep.sweep
@@ -67,6 +68,8 @@ def recording_labels(name: str) -> list[str] | None:
     ``observer_for`` ("" for one run); None for a scenario that cannot be recorded."""
     if name == "energy":
         return list(walks.ENERGY_SWAYS)
+    if name == "mass-error":
+        return list(paper_scenarios.MASS_ERROR)
     return None if name == "push" else [""]
 
 
@@ -103,7 +106,7 @@ def run_scenario(
         if name == "energy":
             return {"scenario": "energy", "feedback": cfg.control.feedback, "runs": results}
         return results[0]
-    if name in ("generalized-trot", "step", "push", "payload"):
+    if name in ("generalized-trot", "step", "push", "payload", "mass-error"):
         SCENARIO_RUNNERS = paper_scenarios.SCENARIO_RUNNERS
         if name != "push":
             return SCENARIO_RUNNERS[name](cfg, duration_s, progress, observer_for)
@@ -121,7 +124,8 @@ def record_scenario(
     progress: bool = False,
 ) -> dict[str, Any]:
     """Run scenario ``name`` as :func:`run_scenario` does, recording each run to MCAP
-    (``energy``: one file per body trajectory, see :func:`record.run_paths`). The result
+    (``energy``: one file per body trajectory, ``mass-error`` one per plant, see
+    :func:`record.run_paths`). The result
     gets ``mcap`` (the file) per run. Raises :class:`RecorderError` for a bad path before
     anything runs and ValueError for a scenario that cannot be recorded."""
     from titan_daemon.recording.writer import Recorder
@@ -272,7 +276,8 @@ def register(sub: Any) -> None:
         "the right feet, cycle 10 s, 0.01 m/s, 3D sway: Fig. 23, 24), push (two-leg support "
         "released from a tilt about the diagonal, every feedback method: Fig. 15-19; "
         "--duration is the observation time there), payload (flat-trot with 2 kg the "
-        "controller does not know), speed-change (velocity commands 0.1 -> 0.3 -> 0.1 "
+        "controller does not know), mass-error (flat-trot twice, the plant's masses 15 % "
+        "over, then under the controller's), speed-change (velocity commands 0.1 -> 0.3 -> 0.1 "
         "m/s), turn (a 1 m circle left, then right), square (four quarter turns in place, "
         "each followed by a 0.9 m side), sweep (a map over speed, duty, cycle and step height).",
     )
@@ -296,7 +301,8 @@ def register(sub: Any) -> None:
         default=None,
         metavar="FILE",
         help="record the run for Foxglove (the daemon's topics, log time = sim time); "
-        "energy writes one file per run, FILE's stem + '-<sway>.mcap'",
+        "energy and mass-error write one file per run, FILE's stem + '-<sway>.mcap' "
+        "('-heavy.mcap', '-light.mcap')",
     )
     g = p.add_argument_group(
         "sweep",
