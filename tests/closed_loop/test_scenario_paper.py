@@ -108,14 +108,14 @@ def test_settling_time():
 # ----------------------------------------------------------------------------- push
 
 
-def _push(feedback: str, tilt: float, **att) -> dict:
+def _push(feedback: str, tilt: float, observe_s: float = 2.0, **att) -> dict:
     cfg = _with(
         CFG,
         control={"feedback": feedback},
         gait={"lift_height_m": 0.08},
         attitude=att or {},
     )
-    return asyncio.run(run_push_one(cfg, tilt_deg=tilt, observe_s=2.0))
+    return asyncio.run(run_push_one(cfg, tilt_deg=tilt, observe_s=observe_s))
 
 
 @pytest.mark.slow
@@ -145,10 +145,27 @@ def test_feedback_keeps_the_two_leg_stand_at_rest(method):
     assert r["swing_contact_ticks"] == 0
 
 
-# The push from 8 deg with bc does not settle (paper_scenarios doc: at the defaults it
-# recovers to level in 0.6 s, overshoots to -8 deg and a knee's tracking error damps the
-# daemon; with (b)'s tilt LQR it sat on a knife edge, its final tilt moving by 0.8 deg
-# between noise seeds): tests/bench/bench_paper_scenarios.py reports it with its spread.
+@pytest.mark.slow
+@pytest.mark.timeout(120)
+@pytest.mark.parametrize("tilt", [8.0, 10.0])
+def test_push_beyond_the_soles_bc_catches_and_settles_level(tilt):
+    """Beyond the tilt the soles bring back (about 6.5 deg), the uncontrolled robot rests
+    on a lifted leg (test above); bc's catch (attitude.catch_tilt_deg) puts the swing
+    soles down, rights the body, re-centres and lifts them again: level within the
+    settling band in 1.3-1.4 s (measured at 8 and 10 deg), no fault."""
+    r = _push("bc", tilt, observe_s=4.0)
+    assert r["recovered"] and not r["fell"] and not r["faults"]
+    assert r["settling_time_s"] < 3.0
+    assert abs(r["phi1_final_deg"] - r["phi1_rest_deg"]) < 0.3
+    assert r["phi1_peak_deg"] < tilt + 1.0
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(90)
+def test_push_beyond_the_soles_bc_without_the_catch_does_not_recover():
+    """The catch is what recovers it: the regulators alone do not (paper_scenarios doc)."""
+    r = _push("bc", 8.0, observe_s=2.0, catch_tilt_deg=0.0)
+    assert not r["recovered"]
 
 
 # ----------------------------------------------------------------------------- walks

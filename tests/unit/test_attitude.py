@@ -717,3 +717,61 @@ def test_body_translation_has_a_right_half_plane_zero_near_its_pole(height):
     assert z == pytest.approx(math.sqrt(G / h), rel=1e-6)
     assert p < z < 1.5 * p  # a close pair: (z + p) / (z - p) > 5
     assert math.isnan(am.position_input_pole_zero(am.build_model(cfg, "c"))[1])
+
+
+def _catch_run(fb, tilts_deg, dt=0.002, x_speed=0.0):
+    """Tick fb over a two-leg plan (fl, rr swinging 0.2 m up, moving along x at x_speed),
+    one tick per tilt; the last outputs and the soles' commanded positions per tick."""
+    soles = []
+    out = None
+    for k, tilt in enumerate(tilts_deg):
+        plan = _plan(k * dt)
+        plan.feet_m[[0, 3], 0] += x_speed * k * dt
+        out = fb.correct(_state(math.radians(tilt), 0.0), plan)
+        soles.append(plan.feet_m + out[1])
+    return out, np.asarray(soles)
+
+
+def test_catch_brings_the_swing_soles_down_beyond_the_tilt_and_lifts_them_once_level():
+    """attitude.catch_tilt_deg: beyond it both swing soles go down at catch_speed_mps,
+    held where they are horizontally; after catch_hold_s level they lift back to the plan
+    over catch_hold_s; below the tilt, or with the catch off, nothing is caught."""
+    att = CFG.attitude
+    assert att.catch_tilt_deg == 6.0
+    fb = at.AttitudeFeedback(CFG, ("c",))
+    n = 50  # 0.1 s at 7 deg
+    (_, feet), soles = _catch_run(fb, [7.0] * n, x_speed=0.2)
+    assert fb.diagnostics()["catch"] == "fl:caught,rr:caught"
+    # down by the speed times the time since the first tick (the first has dt = 0)
+    down = att.catch_speed_mps * (n - 1) * 0.002
+    assert feet[[0, 3], 2] == pytest.approx([-down, -down], abs=1e-9)
+    assert np.ptp(soles[:, [0, 3], 0], axis=0) == pytest.approx([0.0, 0.0], abs=1e-12)
+    assert feet[[1, 2]] == pytest.approx(np.zeros((2, 3)))  # the support legs untouched
+    # down to the planned ground (less the preload) and no further
+    fb2 = at.AttitudeFeedback(CFG, ("c",))
+    (_, feet), _ = _catch_run(fb2, [7.0] * 400)
+    assert feet[[0, 3], 2] == pytest.approx([-0.202, -0.202], abs=1e-9)
+    # level: held for catch_hold_s, then lifting over catch_hold_s, then free
+    hold = round(att.catch_hold_s / 0.002)
+    level = [7.0] * 400 + [0.0] * (hold - 5)
+    fb3 = at.AttitudeFeedback(CFG, ("c",))
+    _catch_run(fb3, level)
+    assert fb3.diagnostics()["catch"] == "fl:caught,rr:caught"
+    fb3 = at.AttitudeFeedback(CFG, ("c",))
+    (_, feet), soles = _catch_run(fb3, level + [0.0] * (10 + hold // 2))
+    assert fb3.diagnostics()["catch"] == "fl:lifting,rr:lifting"
+    assert -0.202 < feet[0, 2] < 0.0
+    fb3 = at.AttitudeFeedback(CFG, ("c",))
+    (_, feet), soles = _catch_run(fb3, level + [0.0] * (10 + hold + 5))
+    assert fb3.diagnostics()["catch"] == ""
+    assert feet == pytest.approx(np.zeros((4, 3)))
+    assert np.abs(np.diff(soles[:, 0, 2])).max() < 0.002  # no jump on the way up
+    # within the tilt, or with the catch off: nothing caught
+    for cfg, tilt in ((CFG, 5.5), (_with_attitude(catch_tilt_deg=0.0), 20.0)):
+        fb4 = at.AttitudeFeedback(cfg, ("c",))
+        _catch_run(fb4, [tilt] * 50)
+        assert fb4.diagnostics().get("catch", "") == ""
+
+
+def _with_attitude(**keys):
+    return dataclasses.replace(CFG, attitude=dataclasses.replace(CFG.attitude, **keys))

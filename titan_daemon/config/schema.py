@@ -885,6 +885,28 @@ class AttitudeConfig:
         min=0.0,
         max=0.05,
     )
+    catch_tilt_deg: float = key(
+        6.0,
+        "in two-leg support, a tilt of the support legs beyond this brings both swing "
+        "soles down to the ground where they are (an early touchdown) until the body has "
+        "stayed level (1 deg; with b, the centre of mass within 3 mm of the diagonal) for "
+        "catch_hold_s; then they lift back over catch_hold_s (0: never)",
+        min=0.0,
+        max=45,
+    )
+    catch_hold_s: float = key(
+        1.0,
+        "catch: how long the body must stay level before the caught soles lift again, "
+        "and how long they take to lift",
+        min=0.01,
+        max=10,
+    )
+    catch_speed_mps: float = key(
+        0.5,
+        "catch: the speed at which the caught soles go down (0.1 m/s once one bears load)",
+        min=0.01,
+        max=5,
+    )
     touchdown: str = key(
         "contact",
         "swing soles: plan = follow the planned path to the planned ground; contact = a sole "

@@ -56,6 +56,10 @@ def cached_designs(cfg: Config) -> dict[str, Regulator]:
 _MAX_DT_S = 0.05  # longer gaps between ticks are integrated as this (a paused loop)
 _SUBSTEP_S = 0.005  # the regulators' internal model is integrated in steps of at most this
 _TOUCHDOWN_PRELOAD_M = 0.002  # a sole held where it landed is commanded this far down
+_CATCH_PRELOAD_M = 0.002  # a caught sole is commanded this far below the planned ground
+_CATCH_LEVEL_RAD = math.radians(1.0)  # caught, the body counts as level within this tilt
+_CATCH_COM_M = 0.003  # with (b): lifts only once the centre of mass is this near the diagonal
+_CATCH_RIGHTING_MPS = 0.1  # once it bears load, it pushes the body back level this slowly
 
 
 def _decay(c: float, cd: float, w: float, dt: float) -> tuple[float, float]:
@@ -263,13 +267,26 @@ class AttitudeFeedback:
         self.touchdown_force_n = att.touchdown_force_n
         self.touchdown_min_m = att.touchdown_min_height_m
         self.touchdown_stop_m = att.touchdown_stop_m
-        if self.contact_touchdown and self._kin is None:
+        if (self.contact_touchdown or att.catch_tilt_deg > 0.0) and self._kin is None:
             self._kin = LegKinematics.from_config(cfg)
-        if self.contact_touchdown and self._mass is None:
+        if (self.contact_touchdown or att.catch_tilt_deg > 0.0) and self._mass is None:
             self._mass = MassModel(cfg.robot)
         self._hold_z = [0.0] * 4
         self._fade_m = [0.0] * 4  # the offset a held sole stood on, faded in its next swing
         self._hold = [""] * 4  # "", "held" or "fading"
+        # attitude.catch_tilt_deg: per leg "", "caught", "stance" or "lifting"; the offset
+        # (4, 3) the catch adds; where a caught sole is held; whether it bears load; the
+        # offset a lifting sole started from and when (_catch_step)
+        self.catch_rad = math.radians(att.catch_tilt_deg)
+        self.catch_hold_s = att.catch_hold_s
+        self.catch_speed_mps = att.catch_speed_mps
+        self._catch = [""] * 4
+        self._catch_off = np.zeros((4, 3))
+        self._catch_xy = np.zeros((4, 2))
+        self._catch_landed = [False] * 4
+        self._catch_from = np.zeros((4, 3))
+        self._catch_t = [0.0] * 4
+        self._calm_s = 0.0
         self._t: float | None = None
         self.phi1_rad = 0.0
         self.phi1_rate_radps = 0.0
@@ -285,6 +302,10 @@ class AttitudeFeedback:
         self._hold_z = [0.0] * 4
         self._fade_m = [0.0] * 4
         self._hold = [""] * 4
+        self._catch = [""] * 4
+        self._catch_off[:] = 0.0
+        self._catch_landed = [False] * 4
+        self._calm_s = 0.0
         self.phi1_rad = self.phi1_rate_radps = 0.0
         self.active = self.engaged = False
 
@@ -300,6 +321,10 @@ class AttitudeFeedback:
         }
         if self.com_input:
             out["com_error_m"] = self.com_error_m
+        if self.catch_rad > 0.0:
+            out["catch"] = ",".join(
+                f"{leg}:{h}" for leg, h in zip(LEGS, self._catch, strict=True) if h
+            )
         if self.contact_touchdown:  # the legs standing where they landed, or fading
             out["touchdown"] = ",".join(
                 f"{leg}:{h}" for leg, h in zip(LEGS, self._hold, strict=True) if h
@@ -336,10 +361,12 @@ class AttitudeFeedback:
             rate = phi1_rate(state.roll_rate_radps, state.pitch_rate_radps, theta_b)
             if not (math.isfinite(tilt) and math.isfinite(rate)):  # treat as stale
                 valid, tilt, rate = False, 0.0, 0.0
+        leg_tilt_signed = 0.0
         if valid:
             # The support legs' tilt (for (a) the body's own rotation taken out) against
             # the soles' band, with hysteresis (class doc).
-            leg_tilt = abs(tilt - (self.channels["a"].c if "a" in self.channels else 0.0))
+            leg_tilt_signed = tilt - (self.channels["a"].c if "a" in self.channels else 0.0)
+            leg_tilt = abs(leg_tilt_signed)
             if leg_tilt > self.band_on_rad:
                 self.engaged = True
             elif leg_tilt < self.band_off_rad:
@@ -347,7 +374,10 @@ class AttitudeFeedback:
         else:
             self.engaged = False
         self.active = valid
-        valid = valid and self.engaged
+        # a caught robot stands on its four legs: the two-leg regulators' model does not
+        # hold, they return to zero (_catch_step)
+        caught = any(c == "caught" for c in self._catch)
+        valid = valid and self.engaged and not caught
         body_off = np.zeros(3)
         feet_off = np.zeros((4, 3))
         swing = [i for i, leg in enumerate(LEGS) if leg not in support_legs] if two_leg else []
@@ -359,7 +389,10 @@ class AttitudeFeedback:
         self.phi1_rad, self.phi1_rate_radps = tilt, rate
         com_err = None
         if self.com_input:
-            com_err = self._com_error(state, plan, support_legs) if self.active else None
+            # caught: (b) re-centres the centre of mass on the diagonal once the body is
+            # back level (before, the offset is the tilt's, which the catch rights)
+            use = self.active and (not caught or abs(leg_tilt_signed) < _CATCH_LEVEL_RAD)
+            com_err = self._com_error(state, plan, support_legs) if use else None
             self.com_error_m = 0.0 if com_err is None else com_err
         for m, ch in self.channels.items():
             if m == "b" and self.com_input:
@@ -400,9 +433,107 @@ class AttitudeFeedback:
                 else:
                     feet_off[i, 0] += -s2 * g * cth
                     feet_off[i, 1] += -s2 * g * sth
+        if self.catch_rad > 0.0:
+            loaded = self._loaded_soles(state, plan, body_off)
+            self._catch_step(plan, self.active, leg_tilt_signed, swing, dt, loaded)
+            for i in range(4):
+                if self._catch[i] == "caught":  # the catch alone places a caught sole
+                    feet_off[i] = self._catch_off[i]
+                elif self._catch[i]:
+                    feet_off[i] += self._catch_off[i]
         if self.contact_touchdown:
             self._touchdown(state, plan, body_off, feet_off)
         return body_off, feet_off
+
+    def _loaded_soles(self, state, plan, body_off) -> list[float | None]:
+        """Per leg: None, or for a sole the ground presses up by more than
+        touchdown_force_n (its joint torques, :func:`sole_vertical_force`) its offset from
+        the plan's height as measured (plan coordinates, forward kinematics)."""
+        out: list[float | None] = [None] * 4
+        if state is None or state.tau_nm is None:
+            return out
+        q = np.asarray(state.q_rad, dtype=float)
+        tau = np.asarray(state.tau_nm, dtype=float)
+        if (
+            q.shape != (4, 3)
+            or tau.shape != (4, 3)
+            or not np.all(np.isfinite(q) & np.isfinite(tau))
+        ):
+            return out
+        force = sole_vertical_force(self._kin, self._mass, q, tau)
+        feet_b = self._kin.fk(q)
+        body_z = float(plan.body_m[2] + body_off[2])
+        for i in range(4):
+            if force[i] > self.touchdown_force_n:
+                out[i] = body_z + float(feet_b[i, 2]) - float(plan.feet_m[i, 2])
+        return out
+
+    def _catch_step(self, plan, valid, leg_tilt, swing, dt, loaded) -> None:
+        """attitude.catch_tilt_deg: an early touchdown of the swing legs. Beyond the tilt
+        the soles bring back by themselves (about 6.5 deg here) no regulator within the
+        actuators' limits recovers (lockstep/paper_scenarios.py, the push). So both swing
+        soles go down at catch_speed_mps towards the planned ground (less a 2 mm preload),
+        each held where it is horizontally (a sole dragged along its swing path would
+        slide). A sole that bears load (:meth:`_loaded_soles`) goes on down from where it
+        stands at 0.1 m/s only, righting the body gently: driven at the fast speed the
+        stiff legs threw the robot over onto the other side. Both, not only the falling
+        side's: on three legs the centre of mass sits on the triangle's edge (the
+        diagonal) and the robot tipped the other way. Caught, the two-leg regulators
+        rest (their model does not hold) and (b) carries the centre of mass back over the
+        diagonal once the body is level (within 1 deg). When the tilt has stayed there
+        (and the centre of mass within 3 mm of the diagonal) for catch_hold_s, the soles
+        lift back to the plan over catch_hold_s. If the plan ends the swing first (a
+        trot's touchdown), the leg stands where it was caught ("stance") and lifts from
+        there in its next swing."""
+        walk = plan.mode == "walk"
+        calm = valid and abs(leg_tilt) < _CATCH_LEVEL_RAD
+        if self.com_input:  # and (b) has carried the centre of mass back over the diagonal
+            calm = calm and abs(self.com_error_m) < _CATCH_COM_M
+        self._calm_s = self._calm_s + dt if calm else 0.0
+        t = float(plan.t)
+        for i in range(4):
+            s = plan.swing[i]
+            st = self._catch[i]
+            if not walk:
+                self._catch[i] = ""
+                self._catch_off[i] = 0.0
+                continue
+            if st == "" and valid and i in swing and abs(leg_tilt) > self.catch_rad:
+                st = self._catch[i] = "caught"
+                self._catch_off[i] = 0.0
+                self._catch_landed[i] = False
+                self._catch_xy[i] = plan.feet_m[i, :2]
+            if st == "caught":
+                if s is None:  # the plan has it land: stand where caught, fade later
+                    self._catch[i] = "stance"
+                    self._catch_off[i, 2] = 0.0
+                    continue
+                # held where it was when caught: the offset cancels the plan's motion
+                self._catch_off[i, :2] = self._catch_xy[i] - plan.feet_m[i, :2]
+                target = -float(plan.swing_height_m[i]) - _CATCH_PRELOAD_M
+                z = float(self._catch_off[i, 2])
+                if not self._catch_landed[i] and loaded[i] is not None:
+                    # it bears load: from where it stands, right the body slowly (the
+                    # stiff legs would otherwise throw it over to the other side)
+                    self._catch_landed[i] = True
+                    z = max(z, min(0.0, loaded[i]))
+                speed = _CATCH_RIGHTING_MPS if self._catch_landed[i] else self.catch_speed_mps
+                self._catch_off[i, 2] = max(target, z - speed * dt) if z > target else target
+                if self._calm_s >= self.catch_hold_s:
+                    self._catch[i] = "lifting"
+                    self._catch_from[i] = self._catch_off[i]
+                    self._catch_t[i] = t
+            elif st == "lifting":
+                k = (t - self._catch_t[i]) / self.catch_hold_s
+                if k >= 1.0:
+                    self._catch[i] = ""
+                    self._catch_off[i] = 0.0
+                else:
+                    self._catch_off[i] = self._catch_from[i] * (1.0 - smoothstep5(k))
+            elif st == "stance" and s is not None:  # its next swing: lift from where it stood
+                self._catch[i] = "lifting"
+                self._catch_from[i] = self._catch_off[i]
+                self._catch_t[i] = t
 
     def _touchdown(self, state, plan, body_off, feet_off) -> None:
         """attitude.touchdown = contact. A swing sole commanded down onto ground that is

@@ -22,34 +22,36 @@ are given as it is.
 What does not hold, and why, and what holds instead (measured at the defaults;
 tests/closed_loop/test_scenario_paper.py asserts what holds with a margin)
 ------------------------------------------------------------------------------------------
-* push from 8 deg (``titan-daemon scenario push --json``), at the defaults ((b) the PI
-  on the measured centre of mass): no method settles; ranked c, none, b, d, bc, a. none
-  rests on a lifted sole at 14.1 deg (peak 16.7); c rests on its lowered swing sole at
-  7.1 deg (peak 8.2): as in the paper, clearly better than none, but by catching the
-  robot on the falling side's sole rather than by the swing's reaction. a, b, d and bc
-  each end in a rear-left knee tracking-error fault (0.21-0.27 rad over
-  control.tracking_error_limit_rad = 0.2 rad for 0.1 s, the run's ``faults``): the daemon
-  damps and the robot collapses (``fell``); their peaks 13.4, 8.6, 9.6, 8.1 deg. From
-  4 deg none recovers (settles in 2.1 s). bc (one run with its trace:
+* push from 8 deg (``titan-daemon scenario push --json``, 5 s observed), at the defaults:
+  every method recovers, by the catch (``attitude.catch_tilt_deg`` = 6 deg,
+  control/attitude.py ``_catch_step``): beyond the tilt both swing soles go down, the one
+  on the falling side bears the robot, pushes it back level at 0.1 m/s, (b) re-centres
+  the centre of mass over the diagonal, and the soles lift again after 1 s level. Settling
+  (within 0.2 deg) b 1.37 s, bc 1.37 s, a 2.50 s, d 2.52 s, c 2.53 s (a, c, d have no (b)
+  to re-centre, so they lift later); none rests on a lifted sole at 14.1 deg (peak 16.7).
+  From 4 deg none settles in 2.1 s. So the paper's ranking (Fig. 15-19: a hits the
+  ground, b converges, c better than none, d barely helps, bc best) does not show here:
+  the catch does the recovery and the regulators rest while caught (their two-leg model
+  does not hold on four legs). Without the catch (``--set attitude.catch_tilt_deg=0``)
+  no method settles from 8 deg: c rests on its lowered swing sole at 7.1 deg; a, b, d
+  and bc end in a knee tracking-error fault (peaks 13.4, 8.6, 9.6, 8.1 deg). Inside the
+  soles' range the free-pivot regulators hurt: from 3 and 5 deg none settles (2.0, 2.3 s)
+  while a, b, d and bc tip over onto a lifted leg or the catch, and only c settles from
+  3 deg (2.6 s); the catch at 6 deg then rescues them. The regulators' band
+  (``feedback_band_deg`` 1 deg) sits well inside the soles' elastic range, and (b)'s
+  integral on the measured centre of mass, needed for the unknown step, rocks a robot
+  that is recovering on its soles. bc without the catch (one run with its trace:
   :func:`run_push_one` with ``trace=True``): (c) drives the falling side's swing sole to
   its 30 deg clamp, onto the ground, while (b) carries the centre of mass back over the
   support line, and phi1 falls from 8 deg to 0 in 0.6 s; but the PI's integral has then
-  moved the body 3.7 cm to the far side (the measured offset crosses zero with it there),
-  and the robot tips over the other way to -8 deg, where the rear-left knee's tracking
-  error (0.21 rad over control.tracking_error_limit_rad for 0.1 s) damps the daemon. The
-  check is not what fails it: without it (``--set control.tracking_error_limit_rad=3``)
-  bc tips on over and rests on the other lifted sole at -16.9 deg.
-  Below about 3.5 deg, on the soles' plant, (c)'s regulator swings the soles between
-  +-30 deg at about 10 Hz (its input bang-bang at +-10 N m) and rocks the robot. Tried,
-  bc once each, seed 0: ``--set attitude.com_gain_p=0.5`` (= ki / omega, omega =
-  sqrt(g / h) = 6.3/s: the integral acts on the capture point's offset instead of the
-  centre of mass's) peak 10.0 deg, final -4.8 deg, no fall, 282 ticks of swing contact;
-  (c) never lifting the falling side's sole back while engaged: alone peak 14.6 deg and
-  falls, with com_gain_p 0.5 peak 8.7 deg, final -1.6 deg, no fall, but an oscillation
-  of 1.8 s that grows (-5.8, then +8.6 deg): the integral, tuned (3/s) for the step's
-  lasting offset, overshoots on the push's 3.4 cm transient one each time. Not kept (not
-  settling). What it takes is a (b) whose integral does not act on a transient (P/D on
-  the capture point, the integral only on the offset that lasts); not done.
+  moved the body 3.7 cm to the far side, and the robot tips over the other way to
+  -8 deg, where the rear-left knee's tracking error (0.21 rad over
+  control.tracking_error_limit_rad for 0.1 s) damps the daemon; without that check
+  (``--set control.tracking_error_limit_rad=3``) it rests on the other lifted sole at
+  -16.9 deg. Tried and not kept for it: ``attitude.com_gain_p=0.5`` (peak 10.0 deg, final
+  -4.8 deg); (c) never lifting the falling side's sole back while engaged (an oscillation
+  of 1.8 s that grows); freezing (b)'s integral while the tilt is beyond the band (b from
+  5 deg then tips over slowly on the offset it froze).
 * push from 8 deg with (b)'s tilt LQR (``--set attitude.translation_input=tilt``, the
   earlier default): no method settles (bc: peak 9.3 deg, final -4.3 deg, 141 ticks of
   swing contact; b: peak 12.3 deg; none: rests on a lifted leg at 14 deg). 8 deg is about
@@ -351,7 +353,7 @@ SETTINGS = {
 (:func:`titan_daemon.lockstep.scenario.scenario_config`)."""
 PUSH_TILT_DEG = 8.0  # beyond what the soles recover by themselves (about 6.5 deg here)
 PUSH_SMALL_TILT_DEG = 4.0  # within it
-PUSH_OBSERVE_S = 3.0
+PUSH_OBSERVE_S = 5.0  # a catch, its hold and the lift back take about 2.5 s
 
 
 def _walk(
