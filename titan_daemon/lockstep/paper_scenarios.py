@@ -253,6 +253,11 @@ async def run_push_one(
     # fell onto a swing leg: the lifted sole touched the ground after the disturbance
     landed = any(abs(p - rest) > 8.0 for p in after[-50:].tolist()) if after.size else False
     settle = settling_time(after_t, after, rest, band) if after.size else math.inf
+    # the robot back within the feedback's band (1 deg), and the tilt's integral: the
+    # settling time above is decided by a wobble of a few tenths of a degree
+    settle_1 = settling_time(after_t, after, rest, 1.0) if after.size else math.inf
+    dts = np.diff(after_t, prepend=after_t[0]) if after.size else np.zeros(0)
+    iae = float(np.sum(np.abs(after - rest) * dts))
     out: dict[str, Any] = {
         "scenario": name,
         "feedback": cfg.control.feedback,
@@ -264,6 +269,8 @@ async def run_push_one(
         "phi1_final_deg": float(after[-1]) if after.size else None,
         "settling_band_deg": band,
         "settling_time_s": settle if math.isfinite(settle) else None,
+        "settling_time_1deg_s": settle_1 if math.isfinite(settle_1) else None,
+        "phi1_iae_deg_s": iae,
         "recovered": bool(math.isfinite(settle) and not fell and not landed),
         "swing_contact_ticks": contacts,
         "fell": fell,
