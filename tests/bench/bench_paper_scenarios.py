@@ -3,8 +3,9 @@
     python -m tests.bench.bench_paper_scenarios [--seeds 0 1 2] [--only generalized-trot]
         [--set attitude.translation_input=tilt --set attitude.touchdown=plan]
 
-Runs generalized-trot, step and payload (none vs bc) and the 8 deg push (none vs bc), each with the
-sensor-noise seeds given (``sim.seed``). The spread over seeds tells a robust figure from a
+Runs generalized-trot, step, payload and mass-error (none vs bc) and the 8 deg push (none vs
+bc; settling time inf when not recovered), each with the sensor-noise seeds given
+(``sim.seed``); ``--set`` applies to every run. The spread over seeds tells a robust figure from a
 chaotic one: a run that collapses onto its swing legs gives figures that move by degrees
 from one seed (or one MuJoCo release) to the next. Such comparisons are reported here, not
 asserted in tests; the test suite asserts only properties of runs whose spread is small.
@@ -40,16 +41,22 @@ def walk(name: str, feedback: str, seed: int) -> dict[str, Any]:
 
 
 def push(feedback: str, seed: int) -> dict[str, Any]:
-    from titan_daemon.config import Config
-    from titan_daemon.lockstep.paper_scenarios import run_push_one
+    from titan_daemon.lockstep.paper_scenarios import PUSH_OBSERVE_S, run_push_one
+    from titan_daemon.lockstep.scenario import scenario_config
 
-    cfg = _with(
-        Config(),
-        control={"feedback": feedback},
-        gait={"lift_height_m": 0.08},
-        sim={"seed": seed},
-    )
-    return asyncio.run(run_push_one(cfg, tilt_deg=8.0, observe_s=2.0))
+    sets = [f"control.feedback={feedback}", f"sim.seed={seed}", *EXTRA]
+    cfg = scenario_config("push", None, sets)
+    out = asyncio.run(run_push_one(cfg, tilt_deg=8.0, observe_s=PUSH_OBSERVE_S))
+    out["settling_time_s"] = out["settling_time_s"] if out["recovered"] else float("inf")
+    return out
+
+
+def mass_error(label: str):
+    def run(feedback: str, seed: int) -> dict[str, Any]:
+        runs = walk("mass-error", feedback, seed)["runs"]
+        return next(r for r in runs if r["label"] == label)
+
+    return run
 
 
 CASES = {
@@ -65,7 +72,12 @@ CASES = {
         lambda fb, s: walk("payload", fb, s),
         ("phi1_max_deg", "swing_contacts", "lateral_drift_m"),
     ),
-    "push-8deg": (push, ("phi1_peak_deg", "phi1_final_deg", "swing_contact_ticks")),
+    "mass-heavy": (mass_error("heavy"), ("phi1_max_deg", "swing_contacts", "swing_strikes")),
+    "mass-light": (mass_error("light"), ("phi1_max_deg", "swing_contacts", "swing_strikes")),
+    "push-8deg": (
+        push,
+        ("phi1_peak_deg", "phi1_final_deg", "settling_time_s", "phi1_iae_deg_s"),
+    ),
 }
 
 

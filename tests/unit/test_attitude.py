@@ -775,3 +775,43 @@ def test_catch_brings_the_swing_soles_down_beyond_the_tilt_and_lifts_them_once_l
 
 def _with_attitude(**keys):
     return dataclasses.replace(CFG, attitude=dataclasses.replace(CFG.attitude, **keys))
+
+
+def test_a_catch_the_trot_lands_first_stands_where_caught_and_rejoins_the_plan_in_its_swing():
+    """Caught mid-swing and the plan's swing ends: the leg stands where it was caught
+    (not at the planned foothold), and in its next swing comes back onto the planned path
+    by half of it, without a jump."""
+    fb = at.AttitudeFeedback(CFG, ("c",))
+    dt = 0.002
+    k = 0
+    caught_xy = None
+    for _ in range(100):  # caught at 7 deg while the plan moves fl, rr along x
+        plan = _plan(k * dt)
+        plan.feet_m[[0, 3], 0] += 0.2 * k * dt
+        _, feet = fb.correct(_state(math.radians(7.0), 0.0), plan)
+        caught_xy = (plan.feet_m + feet)[[0, 3], :2]
+        k += 1
+    assert fb.diagnostics()["catch"] == "fl:caught,rr:caught"
+    stance = dataclasses.replace(
+        _plan(0.0, heights=0.0, support=(True,) * 4), support_diagonal=None
+    )
+    stance.feet_m[[0, 3], 0] += 0.05  # the planned footholds, 3 cm past where caught
+    for _ in range(50):
+        plan = dataclasses.replace(stance, t=k * dt)
+        _, feet = fb.correct(_state(0.0, 0.0), plan)
+        k += 1
+    assert fb.diagnostics()["catch"] == "fl:stance,rr:stance"
+    assert (plan.feet_m + feet)[[0, 3], :2] == pytest.approx(caught_xy, abs=1e-9)
+    xs = []
+    for j in range(101):  # the next swing, to its middle
+        s = 0.5 * j / 100
+        plan = dataclasses.replace(
+            stance, t=k * dt, swing=(s, None, None, s), support=(False, True, True, False)
+        )
+        _, feet = fb.correct(_state(0.0, 0.0), plan)
+        xs.append(float(plan.feet_m[0, 0] + feet[0, 0]))
+        k += 1
+    assert fb.diagnostics()["catch"] == ""
+    assert feet == pytest.approx(np.zeros((4, 3)))
+    assert xs[0] == pytest.approx(caught_xy[0, 0], abs=1e-9)
+    assert np.all(np.diff(xs) >= -1e-12) and np.abs(np.diff(xs)).max() < 0.002

@@ -483,8 +483,8 @@ class AttitudeFeedback:
         diagonal once the body is level (within 1 deg). When the tilt has stayed there
         (and the centre of mass within 3 mm of the diagonal) for catch_hold_s, the soles
         lift back to the plan over catch_hold_s. If the plan ends the swing first (a
-        trot's touchdown), the leg stands where it was caught ("stance") and lifts from
-        there in its next swing."""
+        trot's touchdown), the leg stands where it was caught ("stance") and comes back
+        onto its planned path over the first half of its next swing."""
         walk = plan.mode == "walk"
         calm = valid and abs(leg_tilt) < _CATCH_LEVEL_RAD
         if self.com_input:  # and (b) has carried the centre of mass back over the diagonal
@@ -507,6 +507,7 @@ class AttitudeFeedback:
                 if s is None:  # the plan has it land: stand where caught, fade later
                     self._catch[i] = "stance"
                     self._catch_off[i, 2] = 0.0
+                    self._catch_t[i] = 0.0
                     continue
                 # held where it was when caught: the offset cancels the plan's motion
                 self._catch_off[i, :2] = self._catch_xy[i] - plan.feet_m[i, :2]
@@ -524,16 +525,32 @@ class AttitudeFeedback:
                     self._catch_from[i] = self._catch_off[i]
                     self._catch_t[i] = t
             elif st == "lifting":
+                if s is None:  # the plan landed it first: it stands where it is
+                    self._catch[i] = "stance"
+                    self._catch_xy[i] = plan.feet_m[i, :2] + self._catch_off[i, :2]
+                    self._catch_off[i, 2] = 0.0
+                    self._catch_t[i] = 0.0
+                    continue
                 k = (t - self._catch_t[i]) / self.catch_hold_s
                 if k >= 1.0:
                     self._catch[i] = ""
                     self._catch_off[i] = 0.0
                 else:
                     self._catch_off[i] = self._catch_from[i] * (1.0 - smoothstep5(k))
-            elif st == "stance" and s is not None:  # its next swing: lift from where it stood
-                self._catch[i] = "lifting"
-                self._catch_from[i] = self._catch_off[i]
-                self._catch_t[i] = t
+            elif st == "stance" and s is None:  # standing where it was caught
+                self._catch_off[i, :2] = self._catch_xy[i] - plan.feet_m[i, :2]
+            elif st == "stance" and s is not None:
+                # its next swing: back onto the planned path over the swing's first half,
+                # as a held touchdown's offset (a time-based fade could outlast the swing
+                # and move the sole on the ground)
+                if s < 0.5:
+                    if self._catch_t[i] >= 0.0:
+                        self._catch_from[i] = self._catch_off[i]
+                        self._catch_t[i] = -1.0  # marks the fade as started
+                    self._catch_off[i] = self._catch_from[i] * (1.0 - smoothstep5(2.0 * s))
+                else:
+                    self._catch[i] = ""
+                    self._catch_off[i] = 0.0
 
     def _touchdown(self, state, plan, body_off, feet_off) -> None:
         """attitude.touchdown = contact. A swing sole commanded down onto ground that is
