@@ -193,7 +193,7 @@ def test_a_sole_that_lands_early_stays_where_it_landed_and_lifts_from_there(ctl)
     leg = LEGS.index("fr")
     d0, d1, stance, mid, late = _descent(ctl, leg)
     z_step = float(d0.feet_m[leg, 2]) + 0.012  # the sole met ground 12 mm above its plan
-    cfg = _cfg(touchdown="contact")
+    cfg = _cfg(touchdown="contact", touchdown_confirm_s=0.0)  # confirmation: next test
     thr = cfg.attitude.touchdown_force_n
     preload = at._TOUCHDOWN_PRELOAD_M
     # touchdown plan follows the plan; a light touch, or a sole pressed up but not above
@@ -222,6 +222,27 @@ def test_a_sole_that_lands_early_stays_where_it_landed_and_lifts_from_there(ctl)
     assert feet[leg, 2] == pytest.approx(expect, abs=1e-9) and 0.0 < expect < z_step
     _, feet = fb.correct(_landed(ctl, late, leg, 0.1, 0.0), late)
     assert feet[leg, 2] == 0.0
+
+
+def test_a_landing_counts_once_it_has_lasted_touchdown_confirm_s(ctl):
+    """A sole that reads as landed for less than touchdown_confirm_s (a fast swing
+    decelerating in the air) is not held; one that reads so for longer is."""
+    leg = LEGS.index("fr")
+    d0, *_ = _descent(ctl, leg)
+    cfg = _cfg(touchdown="contact")
+    confirm = cfg.attitude.touchdown_confirm_s
+    assert confirm == 0.02
+    z_step = float(d0.feet_m[leg, 2]) + 0.012
+    force = 2 * cfg.attitude.touchdown_force_n
+    landed = _landed(ctl, d0, leg, z_step, force)
+    fb = at.AttitudeFeedback(cfg, ("c",))
+    for k in range(5):  # 8 ms of it
+        _, feet = fb.correct(landed, dataclasses.replace(d0, t=d0.t + 0.002 * k))
+        assert feet[leg, 2] == 0.0
+    _, feet = fb.correct(_landed(ctl, d0, leg, 0.1, 0.0), dataclasses.replace(d0, t=d0.t + 0.01))
+    for k in range(11):  # it let go: starts again, 20 ms of it
+        _, feet = fb.correct(landed, dataclasses.replace(d0, t=d0.t + 0.012 + 0.002 * k))
+        assert (feet[leg, 2] > 0.0) == (k == 10)
 
 
 def test_no_landing_is_seen_above_the_swing_gate(ctl):

@@ -929,6 +929,14 @@ class AttitudeConfig:
         min=0.5,
         max=200,
     )
+    touchdown_confirm_s: float = key(
+        0.02,
+        "touchdown contact: a sole has landed once it has read as landed (force and stop "
+        "above) this long: a fast swing's sole decelerating in the air reads so for a few "
+        "ms and, held there, would stand in the air through its stance",
+        min=0.0,
+        max=0.5,
+    )
     touchdown_stop_m: float = key(
         0.008,
         "touchdown contact: a sole this far above its command relative to the support "

@@ -274,6 +274,8 @@ class AttitudeFeedback:
         self._hold_z = [0.0] * 4
         self._fade_m = [0.0] * 4  # the offset a held sole stood on, faded in its next swing
         self._hold = [""] * 4  # "", "held" or "fading"
+        self._td_since: list[float | None] = [None] * 4  # since when a sole reads landed
+        self.touchdown_confirm_s = att.touchdown_confirm_s
         # attitude.catch_tilt_deg: per leg "", "caught", "stance" or "lifting"; the offset
         # (4, 3) the catch adds; where a caught sole is held; whether it bears load; the
         # offset a lifting sole started from and when (_catch_step)
@@ -302,6 +304,7 @@ class AttitudeFeedback:
         self._hold_z = [0.0] * 4
         self._fade_m = [0.0] * 4
         self._hold = [""] * 4
+        self._td_since = [None] * 4
         self._catch = [""] * 4
         self._catch_off[:] = 0.0
         self._catch_landed = [False] * 4
@@ -565,7 +568,10 @@ class AttitudeFeedback:
         command by 7 mm, the leg's own tracking error stays small: the leg lifts the body
         rather than yield). Only below ``swing_min_height_m`` of planned height,
         where (c), (d) do not move the sole (their motion's inertia reads as a force), and
-        above ``touchdown_min_height_m`` (lower, it is the planned landing)."""
+        above ``touchdown_min_height_m`` (lower, it is the planned landing); and both for
+        ``touchdown_confirm_s``: in the sweep's faster gaits (cycle 1 s) a decelerating
+        sole read as landed in the air at 4.9 cm, was held there and stood in the air
+        through its stance, and the other swing sole struck (0.2 m/s, duty 0.5)."""
         walk = plan.mode == "walk"
         force = meas_z = up = None
         sup = [i for i in range(4) if plan.support[i]]
@@ -601,13 +607,21 @@ class AttitudeFeedback:
                     self._hold[i] = ""
                 h = float(plan.swing_height_m[i])
                 low = self.touchdown_min_m < h < self.swing_min_height_m
-                if (
+                pressed = (
                     self._hold[i] == ""
                     and low
                     and up is not None
                     and force[i] > self.touchdown_force_n
                     and up[i] > self.touchdown_stop_m
-                ):
+                )
+                if not pressed:
+                    self._td_since[i] = None
+                elif self._td_since[i] is None:
+                    self._td_since[i] = float(plan.t)
+                # for touchdown_confirm_s: a fast swing's sole reads as landed for a few
+                # ms in the air as it decelerates (its inertia a force, its lag a stop)
+                held_s = float(plan.t) - self._td_since[i] if pressed else -1.0
+                if pressed and held_s >= self.touchdown_confirm_s - 1e-9:
                     self._hold[i] = "held"
                     self._hold_z[i] = zp + float(feet_off[i, 2])
             if self._hold[i] == "held" and s is not None and meas_z is not None:
