@@ -141,7 +141,7 @@ def sweep(
 def table(results: Sequence[dict[str, Any]]) -> str:
     head = (
         f"{'speed':>6} {'duty':>5} {'cycle':>5} {'step':>5} {'feedback':>8}  {'outcome':13} "
-        f"{'phi1 max':>8} {'contacts':>8} {'satur.':>6}"
+        f"{'phi1 max':>8} {'contacts':>8} {'strikes':>7} {'satur.':>6}"
     )
     lines = [head]
     for r in results:
@@ -149,7 +149,10 @@ def table(results: Sequence[dict[str, Any]]) -> str:
         figs = ""
         if r["outcome"] != "refused":
             sat = r["saturation_fraction"]
-            figs = f"{r['phi1_max_deg']:8.2f} {r['swing_contacts']:8d} {sat:6.3f}"
+            figs = (
+                f"{r['phi1_max_deg']:8.2f} {r['swing_contacts']:8d} "
+                f"{r.get('swing_strikes', 0):7d} {sat:6.3f}"
+            )
         lines.append(
             f"{p['speed_mps']:6.2f} {p['duty_factor']:5.2f} {p['cycle_s']:5.1f} "
             f"{p['step_height_m']:5.2f} {p['feedback']:>8}  {r['outcome']:13} {figs}"
