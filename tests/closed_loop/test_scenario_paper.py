@@ -183,6 +183,23 @@ def _walk(name: str, feedback: str, **sections) -> dict:
 
 @pytest.mark.slow
 @pytest.mark.timeout(150)
+@pytest.mark.parametrize("feedback", ["none", "bc"])
+def test_a_sideways_push_while_walking_is_recovered(feedback):
+    """walk-push: 100 N for 0.1 s sideways in the flat trot. The soles recover it without
+    feedback (phi1 max 2.9 deg), and bc does no harm (3.5 deg): its integral rests while
+    the measured offset changes fast (attitude.com_rate_limit_mps; without that rest bc
+    fell onto a swing leg)."""
+    cfg = scenario_config("walk-push", None, [])
+    assert cfg.sim.push_time_s == 6.25 and cfg.sim.push_force_n == (0.0, 100.0, 0.0)
+    r = _walk("walk-push", feedback)
+    assert r["push"]["force_n"] == [0.0, 100.0, 0.0]
+    assert not r["fell"] and not r["faults"] and r["final_state"] == "standing"
+    assert r["swing_strikes"] == 0
+    assert r["phi1_max_deg"] < 6.0
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(150)
 def test_generalized_trot_slow_walk_feedback_does_no_harm():
     """Duty 0.65, cycle 3 s at 0.05 m/s: the feedforward alone walks level (no collapse,
     so the run is not chaotic) and bc changes nothing that matters: no swing contact,

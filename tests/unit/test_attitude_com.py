@@ -102,8 +102,9 @@ def test_the_body_moves_against_the_measured_offset_at_the_integral_rate(ctl):
     assert float(body[:2] @ n) == pytest.approx(-ki * (e - band) * ticks * dt, rel=1e-6)
     assert abs(float(body[0] * -n[1] + body[1] * n[0])) < 1e-12
     assert not feet.any()
-    # a step in the error moves the body by kp times it at once
-    fb2 = at.AttitudeFeedback(CFG, ("b",))
+    # a step in the error moves the body by kp times it at once (with the integral's
+    # rest on fast changes off: the next test)
+    fb2 = at.AttitudeFeedback(_with_rate_limit(0.0), ("b",))
     fb2.correct(_state_shifted(ctl, p0, 0.0), p0)
     e0 = fb2.com_error_m
     b2, _ = fb2.correct(state, dataclasses.replace(p0, t=12.0 + dt))
@@ -119,6 +120,39 @@ def test_the_body_moves_against_the_measured_offset_at_the_integral_rate(ctl):
     for k in range(2000):
         body, _ = fb.correct(state, dataclasses.replace(p0, t=12.2 + k * dt))
     assert float(body[:2] @ n) == pytest.approx(-CFG.attitude.body_translation_max_m)
+
+
+def _with_rate_limit(v: float) -> Config:
+    return dataclasses.replace(
+        CFG, attitude=dataclasses.replace(CFG.attitude, com_rate_limit_mps=v)
+    )
+
+
+def test_the_integral_rests_while_the_offset_changes_faster_than_the_limit(ctl):
+    """An offset growing at 2 cm/s (unknown ground) is integrated; one growing at
+    20 cm/s (a push) is not, until it stops changing (attitude.com_rate_limit_mps)."""
+    p0, _ = _two_leg(ctl, 12.0)
+    n = np.array([math.cos(p0.support_diagonal[0]), math.sin(p0.support_diagonal[0])])
+    dt = 0.002
+    cfg = _cfg(translation_input="com")  # the defaults: an integral only, no band
+    limit = cfg.attitude.com_rate_limit_mps
+    assert limit == 0.05 and cfg.attitude.com_gain_p == 0.0 == cfg.attitude.com_band_m
+    moved = {}
+    for rate in (0.02, 0.2):
+        fb = at.AttitudeFeedback(cfg, ("b",))
+        ticks = round(0.01 / rate / dt)  # to a 1 cm shift
+        for k in range(ticks + 1):
+            st = _state_shifted(ctl, p0, rate * k * dt)
+            body, _ = fb.correct(st, dataclasses.replace(p0, t=12.0 + k * dt))
+        moved[rate] = float(body[:2] @ n)
+        assert (abs(fb.com_rate_mps) > limit) == (rate > limit)
+        for k in range(ticks + 1, ticks + 60):  # it stops: the integral resumes
+            body, _ = fb.correct(st, dataclasses.replace(p0, t=12.0 + k * dt))
+        assert abs(fb.com_rate_mps) < limit
+        moved[rate, "after"] = float(body[:2] @ n)
+    assert moved[0.02] < -2e-3  # integrated on the way
+    assert abs(moved[0.2]) < 2e-5  # rested (but for the filter's first 6 ms)
+    assert moved[0.2, "after"] < -2e-4
 
 
 def test_without_joint_angles_or_two_leg_support_it_decays_and_tilt_input_is_unchanged(ctl):

@@ -879,6 +879,15 @@ class AttitudeConfig:
     com_gain_p: float = key(
         0.0, "translation_input com: proportional gain (body m per m of offset)", min=0.0, max=20
     )
+    com_rate_limit_mps: float = key(
+        0.05,
+        "translation_input com: the integral rests while the offset changes faster than "
+        "this (a push: moving the body then tips the robot further; a walking push of "
+        "100 N for 0.1 s felled bc without it); unknown ground's offset grows slower "
+        "(0: never rests)",
+        min=0.0,
+        max=10,
+    )
     com_band_m: float = key(
         0.0,
         "translation_input com: only the offset beyond this acts",

@@ -56,6 +56,7 @@ def cached_designs(cfg: Config) -> dict[str, Regulator]:
 _MAX_DT_S = 0.05  # longer gaps between ticks are integrated as this (a paused loop)
 _SUBSTEP_S = 0.005  # the regulators' internal model is integrated in steps of at most this
 _TOUCHDOWN_PRELOAD_M = 0.002  # a sole held where it landed is commanded this far down
+_COM_RATE_FILTER_S = 0.02  # (b): the measured offset's rate is low-passed over this
 _CATCH_PRELOAD_M = 0.002  # a caught sole is commanded this far below the planned ground
 _CATCH_LEVEL_RAD = math.radians(1.0)  # caught, the body counts as level within this tilt
 _CATCH_COM_M = 0.003  # with (b): lifts only once the centre of mass is this near the diagonal
@@ -257,6 +258,8 @@ class AttitudeFeedback:
         self.com_ki = att.com_gain_i_per_s
         self.com_kp = att.com_gain_p
         self.com_band_m = att.com_band_m
+        self.com_rate_limit_mps = att.com_rate_limit_mps
+        self.com_rate_mps = 0.0
         self._kin = LegKinematics.from_config(cfg) if self.com_input else None
         self._mass = MassModel(cfg.robot) if self.com_input else None
         self._com_err: tuple[tuple[str, ...], float] | None = None  # (support legs, e)
@@ -301,6 +304,7 @@ class AttitudeFeedback:
         self._t = None
         self._com_err = None
         self.com_error_m = 0.0
+        self.com_rate_mps = 0.0
         self._hold_z = [0.0] * 4
         self._fade_m = [0.0] * 4
         self._hold = [""] * 4
@@ -324,6 +328,7 @@ class AttitudeFeedback:
         }
         if self.com_input:
             out["com_error_m"] = self.com_error_m
+            out["com_rate_mps"] = self.com_rate_mps
         if self.catch_rad > 0.0:
             out["catch"] = ",".join(
                 f"{leg}:{h}" for leg, h in zip(LEGS, self._catch, strict=True) if h
@@ -680,7 +685,14 @@ class AttitudeFeedback:
         prev = self._com_err
         de = err - prev[1] if prev is not None and prev[0] == tuple(support_legs) else 0.0
         self._com_err = (tuple(support_legs), err)
-        c_new = c - self.com_kp * de - self.com_ki * err * dt
+        if dt > 0.0:  # the offset's rate, low-passed over 20 ms (the sensors' noise)
+            k = min(1.0, dt / _COM_RATE_FILTER_S)
+            self.com_rate_mps += k * (de / dt - self.com_rate_mps)
+        # the integral rests while the offset changes fast: a push or the rocking of a
+        # robot on its soles, where moving the body tips it further (class doc)
+        limit = self.com_rate_limit_mps
+        ki = 0.0 if limit > 0.0 and abs(self.com_rate_mps) > limit else self.com_ki
+        c_new = c - self.com_kp * de - ki * err * dt
         c_new = max(-ch.c_max, min(ch.c_max, c_new))
         cd = (c_new - c) / dt if dt > 0.0 else 0.0
         if dt > 0.0:

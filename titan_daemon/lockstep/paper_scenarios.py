@@ -13,6 +13,9 @@ feedback of ``control.feedback`` (``--feedback none|a|b|c|d|bc``).
 * ``push`` (Fig. 15-19): standing on one diagonal pair with the other pair lifted, the
   robot is tilted about the support diagonal and released (or pushed), and phi1's peak
   and settling time are reported per feedback method (:func:`run_push`).
+* beyond the paper: ``payload`` (an unknown 2 kg), ``mass-error`` (the plant 15 % heavier
+  and lighter than the model) and ``walk-push`` (a sideways push while walking), each the
+  flat trot (:data:`PAYLOAD`, :data:`MASS_ERROR`, :data:`WALK_PUSH`).
 
 Each scenario's own settings (:data:`SETTINGS`, the dicts below) are applied as ``--set``
 overrides before the user's, which always win
@@ -139,6 +142,7 @@ __all__ = [
     "run_push",
     "run_push_one",
     "run_step",
+    "run_walk_push",
     "settings_overrides",
     "settling_time",
     "tilt_plant",
@@ -336,6 +340,19 @@ contacts, 0 strikes, 1.3 % of the ticks at a joint's peak torque, against none 1
 tilt LQR input of before it was 12.6 deg, 38 contacts, 11 %."""
 PAYLOAD_S = 12.0
 
+WALK_PUSH = {
+    "sim": {"push_time_s": 6.25, "push_force_n": [0.0, 100.0, 0.0], "push_duration_s": 0.1}
+}
+"""Beyond the paper: the flat trot pushed sideways (+y, world) with 100 N for 0.1 s in
+its third cycle (10 N s: 0.5 m/s on the 19 kg robot), where the uncontrolled robot
+still recovers on its soles. Measured (MuJoCo 4.1.0, ``scenario walk-push --json
+--feedback none|bc``): none phi1 max 2.93 deg, 2 swing contacts, 0 strikes; bc 3.49 deg,
+2, 0. With (b)'s integral acting through the push (``--set
+attitude.com_rate_limit_mps=0``) bc fell onto a swing leg at 10.5 deg, as b alone; c
+alone 3.09 deg. Pushed the other way (-100 N): none 4.20 deg, bc 3.98 deg, one strike
+each. From 150 N both end in a knee tracking-error fault."""
+WALK_PUSH_S = 8.0
+
 MASS_ERROR = {"heavy": 1.15, "light": 0.85}
 """Beyond the paper: the flat trot (the defaults, 12 s) once per plant, its every link mass
 and inertia this multiple of the [robot] masses the controller plans with
@@ -351,6 +368,7 @@ its swing, 1.2 cm early: all 22 contacts, none in mid-swing."""
 MASS_ERROR_S = 12.0
 
 SETTINGS = {
+    "walk-push": WALK_PUSH,
     "generalized-trot": GENERALIZED_TROT,
     "step": STEP_TROT,
     "push": PUSH,
@@ -430,6 +448,21 @@ def run_mass_error(
     return {"scenario": "mass-error", "feedback": cfg.control.feedback, "runs": runs}
 
 
+def run_walk_push(
+    cfg: Config, duration_s: float | None = None, progress: bool = False, observer_for: Any = None
+) -> dict:
+    """:data:`WALK_PUSH`: flat-trot's figures with a sideways push while walking."""
+    walk = WALK_PUSH_S if duration_s is None else duration_s
+    out = _walk(cfg, walk, "walk-push", progress, observer_for)
+    s = cfg.sim
+    out["push"] = {
+        "time_s": s.push_time_s,
+        "force_n": list(s.push_force_n),
+        "duration_s": s.push_duration_s,
+    }
+    return out
+
+
 def run_step(
     cfg: Config, duration_s: float | None = None, progress: bool = False, observer_for: Any = None
 ) -> dict:
@@ -489,6 +522,7 @@ SCENARIO_RUNNERS = {
     "mass-error": run_mass_error,
     "step": run_step,
     "push": run_push,
+    "walk-push": run_walk_push,
 }
 
 

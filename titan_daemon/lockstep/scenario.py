@@ -44,6 +44,7 @@ SCENARIOS = (
     "push",
     "payload",
     "mass-error",
+    "walk-push",
     *velocity_walks.SCENARIOS,
 )
 COMMANDS = (*SCENARIOS, "sweep")  # sweep: many scenarios, titan_daemon.lockstep.sweep
@@ -106,7 +107,7 @@ def run_scenario(
         if name == "energy":
             return {"scenario": "energy", "feedback": cfg.control.feedback, "runs": results}
         return results[0]
-    if name in ("generalized-trot", "step", "push", "payload", "mass-error"):
+    if name in ("generalized-trot", "step", "push", "payload", "mass-error", "walk-push"):
         SCENARIO_RUNNERS = paper_scenarios.SCENARIO_RUNNERS
         if name != "push":
             return SCENARIO_RUNNERS[name](cfg, duration_s, progress, observer_for)
@@ -277,7 +278,8 @@ def register(sub: Any) -> None:
         "released from a tilt about the diagonal, every feedback method: Fig. 15-19; "
         "--duration is the observation time there), payload (flat-trot with 2 kg the "
         "controller does not know), mass-error (flat-trot twice, the plant's masses 15 % "
-        "over, then under the controller's), speed-change (velocity commands 0.1 -> 0.3 -> 0.1 "
+        "over, then under the controller's), walk-push (flat-trot pushed sideways with "
+        "100 N for 0.1 s while walking), speed-change (velocity commands 0.1 -> 0.3 -> 0.1 "
         "m/s), turn (a 1 m circle left, then right), square (four quarter turns in place, "
         "each followed by a 0.9 m side), sweep (a map over speed, duty, cycle and step height).",
     )
