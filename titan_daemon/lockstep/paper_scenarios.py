@@ -30,7 +30,7 @@ tests/closed_loop/test_scenario_paper.py asserts what holds with a margin)
   control/attitude.py ``_catch_step``): beyond the tilt both swing soles go down, the one
   on the falling side bears the robot, pushes it back level at 0.1 m/s, (b) re-centres
   the centre of mass over the diagonal, and the soles lift again after 1 s level. Settling
-  (within 0.2 deg) b 1.37 s, bc 1.37 s, a 2.50 s, d 2.52 s, c 2.53 s (a, c, d have no (b)
+  (within 0.2 deg) b 1.43 s, bc 1.43 s, a 2.50 s, d 2.52 s, c 2.53 s (a, c, d have no (b)
   to re-centre, so they lift later); none rests on a lifted sole at 14.1 deg (peak 16.7).
   From 4 deg none settles in 2.1 s. So the paper's ranking (Fig. 15-19: a hits the
   ground, b converges, c better than none, d barely helps, bc best) does not show here:
