@@ -157,12 +157,12 @@ def test_stand_up_interpolates_from_the_measured_soles_to_the_nominal_stance():
     core.enabled(0.0)
     first = core.command(0.0)
     np.testing.assert_allclose(first[core.perm, 0].reshape(4, 3), q_sit, atol=1e-9)
-    mid = core.command(0.5)[core.perm, 0].reshape(4, 3)
+    mid = _command_at(core, 0.0, 0.5)[core.perm, 0].reshape(4, 3)
     fk = kin.fk(mid)
     # the soles stay put in x, y while the body rises: half way by symmetry of the quintic
     np.testing.assert_allclose(fk[:, :2], feet0[:, :2], atol=1e-9)
     np.testing.assert_allclose(fk[:, 2], 0.5 * (-0.06 - cfg.robot.body_height_m), atol=1e-9)
-    end = core.command(1.0)
+    end = _command_at(core, 0.5, 1.0)
     np.testing.assert_allclose(end[core.perm, 0].reshape(4, 3), kin.nominal_q(), atol=1e-9)
     assert core.state is State.STANDING
     # the controller's gains and its standing feed-forward at the end (ramped in from 0)
@@ -173,6 +173,15 @@ def test_stand_up_interpolates_from_the_measured_soles_to_the_nominal_stance():
     np.testing.assert_allclose(end[core.perm, 4].reshape(4, 3), ref.tau_ff_nm, atol=1e-9)
 
 
+def _command_at(core: ControlCore, t0: float, t1: float) -> np.ndarray:
+    """The targets at t1, ticking from t0 in 10 ms steps: a stand-up or sit-down advances
+    by at most 20 ms per tick (a longer gap is a stall, which it does not jump over)."""
+    n = max(1, math.ceil((t1 - t0) / 0.01 - 1e-9))
+    for k in range(1, n):
+        core.command(t0 + (t1 - t0) * k / n)
+    return core.command(t1)
+
+
 def test_sit_down_starts_from_the_last_command_and_ends_at_the_sit_height():
     core, t = standing_core()
     last = core.command(t)
@@ -180,7 +189,7 @@ def test_sit_down_starts_from_the_last_command_and_ends_at_the_sit_height():
     assert core.handle_command(t, "mode", {"mode": "sit"})["ok"]
     first = core.command(t)
     np.testing.assert_allclose(first, last, atol=1e-9)  # continuous: q, qd = 0, tau_ff
-    end = core.command(t + core.cfg.control.sit_down_s)
+    end = _command_at(core, t, t + core.cfg.control.sit_down_s)
     fk = core.kin.fk(end[core.perm, 0].reshape(4, 3))
     np.testing.assert_allclose(fk[:, 2], -core.cfg.control.sit_height_m, atol=1e-9)
     assert np.all(end[:, 4] == 0.0)

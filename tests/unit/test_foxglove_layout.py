@@ -41,3 +41,29 @@ def test_layout_panels_and_topics():
     assert topics and topics <= known, topics - known
     three_d = layout["configById"]["3D!titan"]
     assert three_d["layers"]["urdf"]["topic"] == ROBOT_DESCRIPTION_TOPIC
+
+
+def test_the_scene_without_statics_draws_no_centre_of_pressure_instead_of_failing(
+    monkeypatch,
+):
+    """A leg whose Jacobian is singular has no statics: no centre of pressure is drawn
+    (the recorder rejected the whole scene update with a LinAlgError, in a CI run where
+    the robot collapsed)."""
+    import numpy as np
+
+    from titan_daemon.config import JOINTS_PER_LEG, LEGS, Config
+    from titan_daemon.recording import foxglove
+    from titan_daemon.recording.foxglove import RobotDrawing
+
+    def singular(*_a):
+        raise np.linalg.LinAlgError("Singular matrix")
+
+    monkeypatch.setattr(foxglove, "support_loads", singular)
+    drawing = RobotDrawing(Config())
+    names = [f"{leg}_{j}" for leg in LEGS for j in JOINTS_PER_LEG]
+    q = np.tile([0.0, 0.3, -0.8], 4)
+    joints = {"names": names, "position_rad": q.tolist(), "torque_nm": [1.0] * 12}
+    scene = drawing.scene_update(0, {}, None, joints, None)
+    ents = {e["id"]: e for e in scene["entities"]}
+    assert ents["cop_measured"]["spheres"] == []
+    assert ents["com"]["spheres"]  # the centre of mass is still drawn

@@ -171,3 +171,33 @@ def test_a_stand_from_beyond_the_limits_recovers_first_and_a_joint_going_further
     assert core.state is State.DAMPING
     assert len(faults) == 1 and "fl_knee" in faults[0] and "past where the recovery" in faults[0]
     assert t - t0 == pytest.approx(0.05 + DT, abs=2 * DT)  # at the margin, 0.05 rad out
+
+
+def test_a_stall_of_the_loop_does_not_make_the_stand_up_or_sit_down_jump():
+    """The posture advances by at most _POSTURE_MAX_STEP_S per tick: after a 0.6 s stall
+    the stand-up goes on from where it was (a jump of 0.6 s of a sit-down landed the body
+    hard enough to fold joints past their limits, in the simulator)."""
+    from titan_daemon.runtime.core import _POSTURE_MAX_STEP_S
+
+    core = ControlCore(load_config(None, ["control.stand_up_s=2.0"]))
+    pose = np.tile([0.0, 1.07, -2.57], (4, 1))
+    _observe(core, 0.0, pose)
+    core.handle_command(0.0, "mode", {"mode": "stand"})
+    core.enabled(0.01)
+    t, steps, q = 0.01, [], None
+    stall_at = 0.5
+    while core.state is State.STANDING_UP and t < 10.0:
+        targets = core.command(t)
+        q_new = targets[core.perm, 0].reshape(4, 3)
+        if q is not None:
+            steps.append((t, float(np.abs(q_new - q).max())))
+        q = q_new
+        assert _observe(core, t, q) == []
+        t += 0.6 if abs(t - stall_at) < DT / 2 else DT
+    assert core.state is State.STANDING
+    # the whole stand-up was walked through: 2 s of ticks plus the stall, less one step
+    assert t >= 0.01 + 2.0 + 0.6 - _POSTURE_MAX_STEP_S
+    normal = max(d for tt, d in steps if abs(tt - stall_at - 0.6) > DT / 2)
+    jump = next(d for tt, d in steps if abs(tt - stall_at - 0.6) < DT / 2)
+    assert jump < normal * (_POSTURE_MAX_STEP_S / DT) * 1.05
+    assert jump < 0.05

@@ -536,7 +536,10 @@ class RobotDrawing:
         tau = self.leg_angles(joints, "torque_nm") if q is not None else None
         if q is not None and tau is not None:
             fb = self.kin.fk(q)
-            loads = np.maximum(support_loads(self.kin, self.mass, q, tau), 0.0)  # soles push
+            try:
+                loads = np.maximum(support_loads(self.kin, self.mass, q, tau), 0.0)  # push
+            except np.linalg.LinAlgError:  # a leg straight or folded flat: no statics
+                loads = np.zeros(4)
             total = float(loads.sum())
             if total > _MIN_LOAD_N:
                 cop_mark = [_sphere(world(*((fb.T @ loads) / total).tolist()), _C_COP)]

@@ -125,6 +125,10 @@ COMMANDED = frozenset(
 """States in which the joints are commanded: the safety checks apply."""
 
 _DAMPING_STATES = frozenset({State.DISABLED, State.ENABLING, State.DAMPING})
+# the stand-up and sit-down advance by at most this per tick: after a stall of the loop
+# they go on from where they were instead of jumping ahead (a jump of 0.6 s of a sit-down
+# landed the body hard enough to fold joints past their limits, in the simulator)
+_POSTURE_MAX_STEP_S = 0.02
 _WALK_STATES = frozenset({State.STANDING, State.WALKING, State.STOPPING})
 COM_SETTLE_S = 0.3  # the stand settles this long before its loads measure the CoM
 _GAIT_KEYS = ("speed_mps", "duty_factor", "cycle_s")
@@ -189,6 +193,7 @@ class ControlCore:
         self.plan: Plan | None = None
         self.q_cmd: np.ndarray | None = None  # last commanded joint angles, LEGS order
         self._posture: tuple | None = None  # (t0, feet0, feet1, T, ff0, ff1, corr, gains)
+        self._posture_clock = (0.0, 0.0)  # (the last tick's t, the posture's elapsed s)
         self._posture_feet = (np.zeros((4, 3)), np.zeros((4, 3)))  # commanded soles, m, m/s
         self.recovery: RecoveryMotion | None = None  # LEGS order, once recovering enabled
         # estimation (odometry frame of the controller)
@@ -407,6 +412,7 @@ class ControlCore:
         corr = stand.tau_ff_nm - self._weight_torques(self.kin.ik(feet1).q_rad)
         gains = (stand.kp.copy(), stand.kd.copy())  # the controller's, per joint
         self._posture = (t, feet0, feet1, self.cfg.control.stand_up_s, 0.0, 1.0, corr, gains)
+        self._posture_clock = (t, 0.0)
 
     def _start_sit_down(self, t: float) -> None:
         q = self.q_cmd if self.q_cmd is not None else self.q
@@ -419,6 +425,7 @@ class ControlCore:
         corr = tau0 - self._weight_torques(q)
         gains = (last[:, 2].reshape(4, 3), last[:, 3].reshape(4, 3))
         self._posture = (t, feet0, feet1, self.cfg.control.sit_down_s, 1.0, 0.0, corr, gains)
+        self._posture_clock = (t, 0.0)
 
     def _start_recovery(self, t: float) -> None:
         """The recovery motion from the measured pose (joints never heard from: from the
@@ -501,20 +508,23 @@ class ControlCore:
         return self._rows(q, qd, c.recovery_kp, c.recovery_kd, 0.0)
 
     def _posture_targets(self, t: float) -> tuple[np.ndarray, bool]:
-        t0, f0, f1, T, ff0, ff1, corr, (kp, kd) = self._posture  # type: ignore[misc]
+        _, f0, f1, T, ff0, ff1, corr, (kp, kd) = self._posture  # type: ignore[misc]
+        t_last, elapsed = self._posture_clock
+        elapsed += min(max(t - t_last, 0.0), _POSTURE_MAX_STEP_S)
+        self._posture_clock = (t, elapsed)
         z = np.zeros((4, 3))
-        feet, feet_v, _ = quintic(f0, z, z, f1, z, z, T, t - t0)
+        feet, feet_v, _ = quintic(f0, z, z, f1, z, z, T, elapsed)
         ik = self.kin.ik(feet)
         q = ik.q_rad
         qd = self.kin.joint_velocities(q, feet_v)
-        s = min(max((t - t0) / T, 0.0), 1.0)
+        s = min(max(elapsed / T, 0.0), 1.0)
         ff = ff0 + (ff1 - ff0) * (s * s * (3 - 2 * s))
         tau = np.zeros((4, 3))
         if ff > 0 and self.cfg.control.gravity_feedforward:
             tau = ff * (self._weight_torques(q) + corr)
         self.q_cmd = q
         self._posture_feet = (feet, feet_v)
-        return self._rows(q, qd, kp, kd, tau), t - t0 >= T
+        return self._rows(q, qd, kp, kd, tau), elapsed >= T
 
     def _posture_plan(self, plan: Plan) -> Plan:
         """The stand plan with the body where the stand-up / sit-down puts it: the soles
