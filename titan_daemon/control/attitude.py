@@ -270,18 +270,21 @@ class AttitudeFeedback:
         self.touchdown_force_n = att.touchdown_force_n
         self.touchdown_min_m = att.touchdown_min_height_m
         self.touchdown_stop_m = att.touchdown_stop_m
-        if (self.contact_touchdown or att.catch_tilt_deg > 0.0) and self._kin is None:
+        # the touchdown and the catch read the soles' loads (joint torques, kinematics)
+        self._reads_soles = self.contact_touchdown or att.catch_tilt_deg > 0.0
+        if self._reads_soles and self._kin is None:
             self._kin = LegKinematics.from_config(cfg)
-        if (self.contact_touchdown or att.catch_tilt_deg > 0.0) and self._mass is None:
+        if self._reads_soles and self._mass is None:
             self._mass = MassModel(cfg.robot)
         self._hold_z = [0.0] * 4
         self._fade_m = [0.0] * 4  # the offset a held sole stood on, faded in its next swing
         self._hold = [""] * 4  # "", "held" or "fading"
         self._td_since: list[float | None] = [None] * 4  # since when a sole reads landed
         self.touchdown_confirm_s = att.touchdown_confirm_s
-        # attitude.catch_tilt_deg: per leg "", "caught", "stance" or "lifting"; the offset
-        # (4, 3) the catch adds; where a caught sole is held; whether it bears load; the
-        # offset a lifting sole started from and when (_catch_step)
+        # attitude.catch_tilt_deg: per leg "", "caught", "lifting", "stance" or
+        # "rejoining"; the offset (4, 3) the catch adds; where a caught sole is held;
+        # whether it bears load; the offset a lifting or rejoining sole started from, and
+        # when a lift started (_catch_step)
         self.catch_rad = math.radians(att.catch_tilt_deg)
         self.catch_hold_s = att.catch_hold_s
         self.catch_speed_mps = att.catch_speed_mps
@@ -441,8 +444,9 @@ class AttitudeFeedback:
                 else:
                     feet_off[i, 0] += -s2 * g * cth
                     feet_off[i, 1] += -s2 * g * sth
+        soles = self._sole_readings(state) if self._reads_soles and plan.mode == "walk" else None
         if self.catch_rad > 0.0:
-            loaded = self._loaded_soles(state, plan, body_off)
+            loaded = self._loaded_soles(soles, plan, body_off)
             self._catch_step(plan, self.active, leg_tilt_signed, swing, dt, loaded)
             for i in range(4):
                 if self._catch[i] == "caught":  # the catch alone places a caught sole
@@ -450,26 +454,30 @@ class AttitudeFeedback:
                 elif self._catch[i]:
                     feet_off[i] += self._catch_off[i]
         if self.contact_touchdown:
-            self._touchdown(state, plan, body_off, feet_off)
+            self._touchdown(state, plan, body_off, feet_off, soles)
         return body_off, feet_off
 
-    def _loaded_soles(self, state, plan, body_off) -> list[float | None]:
-        """Per leg: None, or for a sole the ground presses up by more than
-        touchdown_force_n (its joint torques, :func:`sole_vertical_force`) its offset from
-        the plan's height as measured (plan coordinates, forward kinematics)."""
-        out: list[float | None] = [None] * 4
+    def _sole_readings(self, state) -> tuple[np.ndarray, np.ndarray] | None:
+        """(the ground's upward force on each sole (4,) N, :func:`sole_vertical_force`;
+        the soles relative to the body (4, 3) m, forward kinematics) from the measured
+        joint angles and torques; None without finite ones. Once per tick, for the
+        touchdown and the catch."""
         if state is None or state.tau_nm is None:
-            return out
+            return None
         q = np.asarray(state.q_rad, dtype=float)
         tau = np.asarray(state.tau_nm, dtype=float)
-        if (
-            q.shape != (4, 3)
-            or tau.shape != (4, 3)
-            or not np.all(np.isfinite(q) & np.isfinite(tau))
-        ):
+        if not (q.shape == tau.shape == (4, 3) and np.all(np.isfinite(q) & np.isfinite(tau))):
+            return None
+        return sole_vertical_force(self._kin, self._mass, q, tau), self._kin.fk(q)
+
+    def _loaded_soles(self, soles, plan, body_off) -> list[float | None]:
+        """Per leg: None, or for a sole the ground presses up by more than
+        touchdown_force_n its offset from the plan's height as measured (plan
+        coordinates); ``soles``: :meth:`_sole_readings`."""
+        out: list[float | None] = [None] * 4
+        if soles is None:
             return out
-        force = sole_vertical_force(self._kin, self._mass, q, tau)
-        feet_b = self._kin.fk(q)
+        force, feet_b = soles
         body_z = float(plan.body_m[2] + body_off[2])
         for i in range(4):
             if force[i] > self.touchdown_force_n:
@@ -492,7 +500,7 @@ class AttitudeFeedback:
         (and the centre of mass within 3 mm of the diagonal) for catch_hold_s, the soles
         lift back to the plan over catch_hold_s. If the plan ends the swing first (a
         trot's touchdown), the leg stands where it was caught ("stance") and comes back
-        onto its planned path over the first half of its next swing."""
+        onto its planned path over the first half of its next swing ("rejoining")."""
         walk = plan.mode == "walk"
         calm = valid and abs(leg_tilt) < _CATCH_LEVEL_RAD
         if self.com_input:  # and (b) has carried the centre of mass back over the diagonal
@@ -515,7 +523,6 @@ class AttitudeFeedback:
                 if s is None:  # the plan has it land: stand where caught, fade later
                     self._catch[i] = "stance"
                     self._catch_off[i, 2] = 0.0
-                    self._catch_t[i] = 0.0
                     continue
                 # held where it was when caught: the offset cancels the plan's motion
                 self._catch_off[i, :2] = self._catch_xy[i] - plan.feet_m[i, :2]
@@ -537,7 +544,6 @@ class AttitudeFeedback:
                     self._catch[i] = "stance"
                     self._catch_xy[i] = plan.feet_m[i, :2] + self._catch_off[i, :2]
                     self._catch_off[i, 2] = 0.0
-                    self._catch_t[i] = 0.0
                     continue
                 k = (t - self._catch_t[i]) / self.catch_hold_s
                 if k >= 1.0:
@@ -547,20 +553,20 @@ class AttitudeFeedback:
                     self._catch_off[i] = self._catch_from[i] * (1.0 - smoothstep5(k))
             elif st == "stance" and s is None:  # standing where it was caught
                 self._catch_off[i, :2] = self._catch_xy[i] - plan.feet_m[i, :2]
-            elif st == "stance" and s is not None:
-                # its next swing: back onto the planned path over the swing's first half,
-                # as a held touchdown's offset (a time-based fade could outlast the swing
-                # and move the sole on the ground)
-                if s < 0.5:
-                    if self._catch_t[i] >= 0.0:
-                        self._catch_from[i] = self._catch_off[i]
-                        self._catch_t[i] = -1.0  # marks the fade as started
+            elif st == "stance":  # its next swing begins: rejoin from where it stood
+                st = self._catch[i] = "rejoining"
+                self._catch_from[i] = self._catch_off[i]
+            if st == "rejoining":
+                # back onto the planned path over the swing's first half, as a held
+                # touchdown's offset (a time-based fade could outlast the swing and move
+                # the sole on the ground)
+                if s is not None and s < 0.5:
                     self._catch_off[i] = self._catch_from[i] * (1.0 - smoothstep5(2.0 * s))
                 else:
                     self._catch[i] = ""
                     self._catch_off[i] = 0.0
 
-    def _touchdown(self, state, plan, body_off, feet_off) -> None:
+    def _touchdown(self, state, plan, body_off, feet_off, soles) -> None:
         """attitude.touchdown = contact. A swing sole commanded down onto ground that is
         not where the plan has it (an unknown step) stops there: the planned path would
         press it into the step by the step's height through the whole stance, lifting and
@@ -580,21 +586,17 @@ class AttitudeFeedback:
         walk = plan.mode == "walk"
         force = meas_z = up = None
         sup = [i for i in range(4) if plan.support[i]]
-        if walk and state is not None and state.tau_nm is not None:
-            q = np.asarray(state.q_rad, dtype=float)
-            tau = np.asarray(state.tau_nm, dtype=float)
-            if q.shape == tau.shape == (4, 3) and np.all(np.isfinite(q) & np.isfinite(tau)):
-                force = sole_vertical_force(self._kin, self._mass, q, tau)
-                feet_b = self._kin.fk(q)
-                meas_z = feet_b[:, 2]
-                if state.attitude_valid and sup:
-                    # each sole's height above the support soles, measured (turned by
-                    # the IMU) less commanded: a sole stopped by ground the plan does not
-                    # know stays up while its command goes on down
-                    r = rotation_rpy(state.roll_rad, state.pitch_rad, 0.0)
-                    zw = feet_b @ r[2]
-                    cmd = plan.feet_m[:, 2] + feet_off[:, 2]
-                    up = (zw - zw[sup].mean()) - (cmd - cmd[sup].mean())
+        if walk and soles is not None:  # (soles: :meth:`_sole_readings`, walking only)
+            force, feet_b = soles
+            meas_z = feet_b[:, 2]
+            if state.attitude_valid and sup:
+                # each sole's height above the support soles, measured (turned by the
+                # IMU) less commanded: a sole stopped by ground the plan does not know
+                # stays up while its command goes on down
+                r = rotation_rpy(state.roll_rad, state.pitch_rad, 0.0)
+                zw = feet_b @ r[2]
+                cmd = plan.feet_m[:, 2] + feet_off[:, 2]
+                up = (zw - zw[sup].mean()) - (cmd - cmd[sup].mean())
         body_z = float(plan.body_m[2] + body_off[2])
         for i in range(4):
             s = plan.swing[i]

@@ -192,7 +192,7 @@ class ControlCore:
         self._targets_transitions = 0
         self.plan: Plan | None = None
         self.q_cmd: np.ndarray | None = None  # last commanded joint angles, LEGS order
-        self._posture: tuple | None = None  # (t0, feet0, feet1, T, ff0, ff1, corr, gains)
+        self._posture: tuple | None = None  # (feet0, feet1, T, ff0, ff1, corr, gains)
         self._posture_clock = (0.0, 0.0)  # (the last tick's t, the posture's elapsed s)
         self._posture_feet = (np.zeros((4, 3)), np.zeros((4, 3)))  # commanded soles, m, m/s
         self.recovery: RecoveryMotion | None = None  # LEGS order, once recovering enabled
@@ -411,7 +411,7 @@ class ControlCore:
         stand = self.ctl.step(None, t)[0]
         corr = stand.tau_ff_nm - self._weight_torques(self.kin.ik(feet1).q_rad)
         gains = (stand.kp.copy(), stand.kd.copy())  # the controller's, per joint
-        self._posture = (t, feet0, feet1, self.cfg.control.stand_up_s, 0.0, 1.0, corr, gains)
+        self._posture = (feet0, feet1, self.cfg.control.stand_up_s, 0.0, 1.0, corr, gains)
         self._posture_clock = (t, 0.0)
 
     def _start_sit_down(self, t: float) -> None:
@@ -424,7 +424,7 @@ class ControlCore:
         tau0 = last[:, 4].reshape(4, 3)
         corr = tau0 - self._weight_torques(q)
         gains = (last[:, 2].reshape(4, 3), last[:, 3].reshape(4, 3))
-        self._posture = (t, feet0, feet1, self.cfg.control.sit_down_s, 1.0, 0.0, corr, gains)
+        self._posture = (feet0, feet1, self.cfg.control.sit_down_s, 1.0, 0.0, corr, gains)
         self._posture_clock = (t, 0.0)
 
     def _start_recovery(self, t: float) -> None:
@@ -508,7 +508,7 @@ class ControlCore:
         return self._rows(q, qd, c.recovery_kp, c.recovery_kd, 0.0)
 
     def _posture_targets(self, t: float) -> tuple[np.ndarray, bool]:
-        _, f0, f1, T, ff0, ff1, corr, (kp, kd) = self._posture  # type: ignore[misc]
+        f0, f1, T, ff0, ff1, corr, (kp, kd) = self._posture  # type: ignore[misc]
         t_last, elapsed = self._posture_clock
         elapsed += min(max(t - t_last, 0.0), _POSTURE_MAX_STEP_S)
         self._posture_clock = (t, elapsed)
