@@ -107,13 +107,13 @@ def run_scenario(
         if name == "energy":
             return {"scenario": "energy", "feedback": cfg.control.feedback, "runs": results}
         return results[0]
-    if name in ("generalized-trot", "step", "push", "payload", "mass-error", "walk-push"):
-        SCENARIO_RUNNERS = paper_scenarios.SCENARIO_RUNNERS
+    runner = paper_scenarios.SCENARIO_RUNNERS.get(name)
+    if runner is not None:
         if name != "push":
-            return SCENARIO_RUNNERS[name](cfg, duration_s, progress, observer_for)
+            return runner(cfg, duration_s, progress, observer_for)
         if observer_for is not None:
             raise ValueError("scenario 'push' cannot be recorded (--mcap): it is many runs")
-        return SCENARIO_RUNNERS[name](cfg, duration_s, progress=progress)
+        return runner(cfg, duration_s, progress=progress)
     raise ValueError(f"unknown scenario {name!r}; one of {', '.join(SCENARIOS)}")
 
 
